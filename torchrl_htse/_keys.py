@@ -1,0 +1,34 @@
+"""TensorDict key names used across torchrl_htse, in one place.
+
+TorchRL's own keys (``observation``, ``action``, ``("next", "reward")``, ...) are spelled as TorchRL
+spells them; the keys below are ours. Every module takes its keys as arguments and defaults to
+these names, so a pipeline that uses other names only has to say so once.
+"""
+
+from __future__ import annotations
+
+OBSERVATION = "observation"
+ACTION = "action"
+REWARD = "reward"
+DONE = "done"
+TERMINATED = "terminated"
+TRUNCATED = "truncated"
+NEXT = "next"
+ACTION_LOG_PROB = "action_log_prob"
+
+#: Agent position ``[x, y]`` written by every navigation env at every step.
+POSITION = "position"
+#: Step counter inside the current episode (int64, shape ``[..., 1]``).
+STEP_COUNT = "step_count"
+#: Latent trajectory code, shape ``[..., d]``.
+Z = "z"
+#: Deterministic trajectory embedding used by selection, shape ``[..., d]``.
+EMBEDDING = "embedding"
+#: Scalar quality of a candidate (e.g. an agent's return), shape ``[...]`` or ``[..., 1]``.
+QUALITY = "quality"
+#: Boolean mask of the candidates kept by a DPP selection.
+DPP_SELECTED = "dpp_selected"
+#: Pick order of a DPP selection (indices, padded with -1).
+DPP_ORDER = "dpp_order"
+#: Index of the population member a sample belongs to.
+AGENT = "agent"
