@@ -32,3 +32,9 @@ DPP_SELECTED = "dpp_selected"
 DPP_ORDER = "dpp_order"
 #: Index of the population member a sample belongs to.
 AGENT = "agent"
+#: Mean of the trajectory encoder's posterior q(z | tau), shape ``[..., d]``.
+Z_LOC = "z_loc"
+#: Standard deviation of the trajectory encoder's posterior q(z | tau), shape ``[..., d]``.
+Z_SCALE = "z_scale"
+#: Trajectory decoded from ``z`` and ``s_0`` (``s_0, s_1_hat, ..., s_T_hat``), same shape as the observations.
+RECONSTRUCTION = "reconstruction"

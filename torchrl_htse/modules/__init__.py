@@ -1,0 +1,14 @@
+"""TensorDict modules of the trajectory embedding model (paper Fig. 1).
+
+* :class:`TrajectoryEncoder` q_phi(z | tau), :class:`TrajectoryDecoder` p_theta(tau | z) and the
+  :class:`TrajectoryVAE` that ties them;
+* :class:`ZConditionedActor` pi_psi(s, z), the z-aligned policy, whose
+  :meth:`~ZConditionedActor.clone_with_fixed_z` gives a population member.
+"""
+
+from __future__ import annotations
+
+from torchrl_htse.modules._trajectory_vae import TrajectoryDecoder, TrajectoryEncoder, TrajectoryVAE
+from torchrl_htse.modules._z_actor import ZConditionedActor
+
+__all__ = ["TrajectoryDecoder", "TrajectoryEncoder", "TrajectoryVAE", "ZConditionedActor"]
