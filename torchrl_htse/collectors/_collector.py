@@ -1,0 +1,395 @@
+"""PopulationCollector: a TorchRL collector for N agents on an environment batch of shape [N, E]."""
+
+from __future__ import annotations
+
+import math
+from collections import OrderedDict
+from collections.abc import Callable, Iterator
+from typing import Any
+
+import torch
+from tensordict import TensorDictBase, pad
+from tensordict.nn import TensorDictModuleBase
+from torch import nn
+from torchrl.collectors import BaseCollector, Collector, MultiSyncCollector
+from torchrl.collectors.utils import split_trajectories
+from torchrl.envs import EnvBase
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+from torchrl_htse._keys import AGENT
+
+from ._module import PopulationModule
+
+__all__ = ["PopulationCollector"]
+
+_TRAJ_IDS = ("collector", "traj_ids")
+_MASK = ("collector", "mask")
+
+
+class PopulationCollector(BaseCollector):
+    """Collects data for a population of N agents with one policy call per step for all of them.
+
+    The environment has batch size ``[N, E]`` (E environments per agent; ``[N]`` means E = 1), and
+    entry ``i`` of its leading dimension belongs to agent ``i``. The policy holds the agents'
+    stacked parameters in a :class:`PopulationModule` (see :func:`make_population_actor`), so each
+    step costs one vectorised network call and one sampling call for the whole population.
+
+    Collection itself is TorchRL's: a :class:`~torchrl.collectors.Collector` in this process, or a
+    :class:`~torchrl.collectors.MultiSyncCollector` when ``num_workers > 1`` (every worker runs the
+    whole population on its own ``[N, E_w]`` environment and the batches are joined along the
+    environment dimension). ``frames_per_batch``, ``total_frames``, iteration,
+    :meth:`update_policy_weights_`, :meth:`set_seed`, :meth:`state_dict` and :meth:`shutdown`
+    behave as there. Every batch has a leading agent dimension, ``[N, E, T]``
+    (``E = num_workers * E_w`` with workers), and an ``"agent"`` entry holding the agent index.
+
+    Per-agent operations for the meta controller: :meth:`get_agent`, :meth:`set_agent`,
+    :meth:`reset_agent` (their changes reach the next batch, worker processes included), and
+    :meth:`evaluate`, a deterministic rollout of all agents that returns their trajectories.
+
+    Args:
+        create_env_fn: an environment of batch size ``[N]`` or ``[N, E]``, or a callable returning
+            one. With ``num_workers > 1`` it must be a picklable callable (a top-level function or a
+            :func:`functools.partial` of one), called once per worker and once here to check
+            shapes; that copy is kept as the evaluation environment.
+        policy: a TensorDict module (usually from :func:`make_population_actor`) containing exactly
+            one :class:`PopulationModule`, the one the per-agent operations act on.
+
+    Keyword Args:
+        frames_per_batch: frames per yielded batch, over all agents; a multiple of the number of
+            environments (``N * E``, times ``num_workers``).
+        total_frames: frames to collect before iteration stops; ``-1`` (default) never stops.
+        num_workers: worker processes; ``None`` or 1 collects in this process.
+        split_trajs: if ``True``, each agent's batch is split into zero-padded trajectories and the
+            batch has shape ``[N, max_trajs, max_len]`` with a ``("collector", "mask")`` entry.
+        eval_env: the environment :meth:`evaluate` runs on (batch ``[N]`` or ``[N, E']``), or a
+            callable making it. Defaults to the kept copy (workers) or a new ``create_env_fn()``
+            made on first use; required when ``create_env_fn`` is an environment instance.
+        agent_key: where to write the agent index. Defaults to ``"agent"``.
+        exploration_type: exploration mode while collecting. Defaults to ``RANDOM`` (sampling).
+        **collector_kwargs: passed on to TorchRL's collector (e.g. ``max_frames_per_traj``,
+            ``reset_at_each_iter``, ``init_random_frames``, ``postproc``, ``device``).
+
+    Raises:
+        ValueError: if the policy holds no (or several) :class:`PopulationModule`, the environment's
+            leading batch dimension is not N, ``frames_per_batch`` is not a multiple of the number
+            of environments, or ``num_workers`` is invalid.
+
+    Examples:
+        >>> from torch import nn
+        >>> from tensordict.nn import NormalParamExtractor, TensorDictModule
+        >>> from torchrl_htse.collectors import PopulationCollector, make_population_actor
+        >>> from torchrl_htse.envs import PointEnv
+        >>> N, E = 3, 4
+        >>> env = PointEnv((N, E), seed=0)
+        >>> def make_net():
+        ...     mlp = nn.Sequential(nn.Linear(6, 4), NormalParamExtractor())
+        ...     return TensorDictModule(mlp, ["observation"], ["loc", "scale"])
+        >>> actor = make_population_actor([make_net() for _ in range(N)], env.action_spec_unbatched)
+        >>> collector = PopulationCollector(
+        ...     env, actor, frames_per_batch=N * E * 5, total_frames=N * E * 10,
+        ...     eval_env=PointEnv((N, 1), seed=0),
+        ... )
+        >>> for data in collector:
+        ...     print(data.batch_size, data["agent"][:, 0, 0].tolist())
+        torch.Size([3, 4, 5]) [0, 1, 2]
+        torch.Size([3, 4, 5]) [0, 1, 2]
+        >>> collector.reset_agent(1)  # agent 1 starts afresh; the next batch uses its new weights
+        >>> collector.evaluate(8)["next", "position"].shape  # deterministic rollout of every agent
+        torch.Size([3, 1, 8, 2])
+        >>> collector.shutdown()
+    """
+
+    def __init__(
+        self,
+        create_env_fn: EnvBase | Callable[[], EnvBase],
+        policy: TensorDictModuleBase,
+        *,
+        frames_per_batch: int,
+        total_frames: int = -1,
+        num_workers: int | None = None,
+        split_trajs: bool = False,
+        eval_env: EnvBase | Callable[[], EnvBase] | None = None,
+        agent_key: str = AGENT,
+        exploration_type: ExplorationType = ExplorationType.RANDOM,
+        **collector_kwargs: Any,
+    ) -> None:
+        super().__init__()
+        self.population = _find_population(policy)
+        self.policy = policy
+        self.num_agents = self.population.num_agents
+        self.agent_key = agent_key
+        self.split_trajs = bool(split_trajs)
+        self.total_frames = total_frames
+        self.requested_frames_per_batch = frames_per_batch
+        self.frames_per_batch = frames_per_batch
+        self.closed = True
+        if num_workers is None:
+            num_workers = 1
+        if not isinstance(num_workers, int) or isinstance(num_workers, bool) or num_workers < 1:
+            raise ValueError(f"num_workers: expected None or a positive integer, got {num_workers!r}.")
+        self.num_workers = num_workers
+        for name in ("split_trajs", "cat_results", "create_env_kwargs", "policy_factory"):
+            if name in collector_kwargs:
+                raise ValueError(
+                    f"{name}: not accepted here (the population collector sets it itself); "
+                    "see PopulationCollector's arguments."
+                )
+        collector_kwargs.setdefault("auto_register_policy_transforms", False)
+
+        self._owned_envs: list[EnvBase] = []
+        self._eval_env_arg = eval_env
+        self._eval_env: EnvBase | None = None
+        self._create_env_fn = create_env_fn
+
+        if num_workers == 1:
+            env = create_env_fn if isinstance(create_env_fn, EnvBase) else create_env_fn()
+            if not isinstance(create_env_fn, EnvBase):
+                self._owned_envs.append(env)
+            self._check_env(env, "create_env_fn")
+            self._check_frames(frames_per_batch, env.batch_size.numel())
+            self.env_batch_size = env.batch_size
+            self._collector: BaseCollector = Collector(
+                env,
+                policy,
+                frames_per_batch=frames_per_batch,
+                total_frames=total_frames,
+                split_trajs=False,
+                exploration_type=exploration_type,
+                **collector_kwargs,
+            )
+        else:
+            if isinstance(create_env_fn, EnvBase) or not callable(create_env_fn):
+                raise ValueError(
+                    "create_env_fn: with num_workers > 1 it must be a picklable callable returning an "
+                    f"environment (each worker builds its own), got {type(create_env_fn).__name__}."
+                )
+            probe = create_env_fn()
+            self._owned_envs.append(probe)
+            self._check_env(probe, "create_env_fn()")
+            self._check_frames(frames_per_batch, num_workers * probe.batch_size.numel())
+            self.env_batch_size = probe.batch_size
+            if eval_env is None:
+                self._eval_env = probe
+            self._collector = MultiSyncCollector(
+                [create_env_fn] * num_workers,
+                policy,
+                frames_per_batch=frames_per_batch,
+                total_frames=total_frames,
+                split_trajs=False,
+                cat_results="stack",
+                exploration_type=exploration_type,
+                **collector_kwargs,
+            )
+        self.closed = False
+
+    # ------------------------------------------------------------------ validation
+    def _check_env(self, env: EnvBase, name: str) -> None:
+        if not isinstance(env, EnvBase):
+            raise ValueError(f"{name}: expected a TorchRL EnvBase, got {type(env).__name__}.")
+        batch = env.batch_size
+        if len(batch) not in (1, 2) or batch[0] != self.num_agents:
+            raise ValueError(
+                f"{name}: expected an environment of batch size [N] or [N, E] with N = num_agents = "
+                f"{self.num_agents} (the policy's population size), got batch_size={list(batch)}. "
+                "Build it as e.g. PointEnv((N, E)), SerialEnv(N, make_env) or "
+                "SerialEnv(N, lambda: SerialEnv(E, make_env))."
+            )
+
+    @staticmethod
+    def _check_frames(frames_per_batch: int, num_envs: int) -> None:
+        if (
+            not isinstance(frames_per_batch, int)
+            or frames_per_batch < num_envs
+            or frames_per_batch % num_envs
+        ):
+            raise ValueError(
+                f"frames_per_batch: expected a positive multiple of the number of environments "
+                f"({num_envs}), got {frames_per_batch!r}."
+            )
+
+    # ------------------------------------------------------------------ iteration
+    def __iter__(self) -> Iterator[TensorDictBase]:
+        try:
+            yield from self.iterator()
+        except Exception:
+            self.shutdown()
+            raise
+
+    def iterator(self) -> Iterator[TensorDictBase]:
+        """Yields batches of shape ``[N, E, T]`` (``[N, max_trajs, max_len]`` with ``split_trajs``)."""
+        for data in self._collector:
+            data = self._to_population_layout(data, workers=self.num_workers > 1)
+            if self.split_trajs:
+                data = self._split(data)
+            yield data
+
+    def _to_population_layout(self, data: TensorDictBase, *, workers: bool) -> TensorDictBase:
+        """[N, T] / [N, E, T] / [W, N, (E,) T] -> [N, E, T] with an agent-index entry."""
+        if data._has_names():
+            data.names = None
+        if workers:  # [W, N, E_w, T] -> [N, W * E_w, T]
+            if data.batch_dims == 3:
+                data = data.unsqueeze(2)
+            data = data.transpose(0, 1).contiguous()
+            data = data.reshape(self.num_agents, -1, data.batch_size[-1])
+        elif data.batch_dims == 2:
+            data = data.unsqueeze(1)
+        n, e, t = data.batch_size
+        index = torch.arange(n, device=data.device).view(n, 1, 1).expand(n, e, t)
+        data.set(self.agent_key, index.clone())
+        data.refine_names(None, None, "time")
+        return data
+
+    def _split(self, data: TensorDictBase) -> TensorDictBase:
+        data.names = None
+        per_agent = [split_trajectories(data[i], trajectory_key=_TRAJ_IDS) for i in range(self.num_agents)]
+        max_trajs = max(td.batch_size[0] for td in per_agent)
+        max_len = max(td.batch_size[1] for td in per_agent)
+        padded = [
+            pad(td, [0, max_trajs - td.batch_size[0], 0, max_len - td.batch_size[1]]) for td in per_agent
+        ]
+        out = torch.stack(padded, 0)
+        # Padding rows belong to no trajectory; give them the agent index anyway for flat buffers.
+        n = self.num_agents
+        out.set(self.agent_key, torch.arange(n).view(n, 1, 1).expand(out.batch_size).clone())
+        return out
+
+    def __len__(self) -> int:
+        if self.total_frames > 0:
+            return math.ceil(self.total_frames / self.requested_frames_per_batch)
+        raise RuntimeError("Non-terminating collectors do not have a length")
+
+    # ------------------------------------------------------------------ TorchRL collector API
+    def update_policy_weights_(self, *args: Any, **kwargs: Any) -> None:
+        """Pushes the policy's current weights to the collecting policy (worker processes too).
+
+        Takes the arguments of TorchRL's ``update_policy_weights_``; without any, the weights are
+        read from the ``policy`` given at construction. Call it after every optimiser step.
+        """
+        self._collector.update_policy_weights_(*args, **kwargs)
+
+    def set_seed(self, seed: int, static_seed: bool = False) -> int:
+        """Seeds the collecting environments (see TorchRL's ``Collector.set_seed``)."""
+        return self._collector.set_seed(seed, static_seed=static_seed)
+
+    def state_dict(self) -> OrderedDict:
+        """The inner TorchRL collector's state dict (policy weights, env state, frame counts)."""
+        return self._collector.state_dict()
+
+    def load_state_dict(self, state_dict: OrderedDict) -> None:
+        """Loads a state dict written by :meth:`state_dict`."""
+        self._collector.load_state_dict(state_dict)
+
+    def shutdown(
+        self, timeout: float | None = None, close_env: bool = True, raise_on_error: bool = True
+    ) -> None:
+        """Stops the workers and closes the environments this collector made."""
+        if self.closed:
+            return
+        self.closed = True
+        self._collector.shutdown(timeout=timeout, close_env=close_env, raise_on_error=raise_on_error)
+        if close_env:
+            for env in self._owned_envs:
+                if not env.is_closed:
+                    env.close()
+
+    @property
+    def inner_collector(self) -> BaseCollector:
+        """The TorchRL collector doing the work (a ``Collector`` or a ``MultiSyncCollector``)."""
+        return self._collector
+
+    # ------------------------------------------------------------------ per-agent operations
+    def get_agent(self, agent: int) -> TensorDictBase:
+        """Returns a copy of agent ``agent``'s parameters (see :meth:`PopulationModule.get_agent`)."""
+        return self.population.get_agent(agent)
+
+    def set_agent(self, agent: int, source: nn.Module | TensorDictBase) -> None:
+        """Overwrites agent ``agent``'s parameters with ``source``'s and pushes them to the workers.
+
+        Args:
+            agent: index in ``[0, N)``.
+            source: a module of the population's architecture (or one containing it), or a
+                tensordict from :meth:`get_agent`.
+        """
+        self.population.set_agent(agent, source)
+        self.update_policy_weights_()
+
+    def reset_agent(self, agent: int) -> None:
+        """Re-initialises agent ``agent``'s parameters and pushes them to the workers."""
+        self.population.reset_agent(agent)
+        self.update_policy_weights_()
+
+    @property
+    def eval_env(self) -> EnvBase:
+        """The environment :meth:`evaluate` runs on (made on first use)."""
+        if self._eval_env is None:
+            source = self._eval_env_arg
+            if source is None:
+                if isinstance(self._create_env_fn, EnvBase):
+                    raise ValueError(
+                        "eval_env: required when create_env_fn is an environment instance (evaluating "
+                        "on the collecting environment would break its running trajectories)."
+                    )
+                source = self._create_env_fn
+            env = source if isinstance(source, EnvBase) else source()
+            self._check_env(env, "eval_env")
+            if not isinstance(source, EnvBase):
+                self._owned_envs.append(env)
+            self._eval_env = env
+        return self._eval_env
+
+    @torch.no_grad()
+    def evaluate(
+        self,
+        num_steps: int | None = None,
+        *,
+        seed: int | None = None,
+        break_when_any_done: bool = False,
+    ) -> TensorDictBase:
+        """Rolls every agent out with its deterministic (mean) action and returns the trajectories.
+
+        The rollout runs on :attr:`eval_env` with the policy's current weights, under
+        ``ExplorationType.DETERMINISTIC``; the collecting environments are not touched. With the
+        same ``seed`` (and an environment whose reset depends only on it) two calls return the same
+        trajectories.
+
+        Args:
+            num_steps: steps per rollout; defaults to the environment's ``max_steps`` attribute.
+
+        Keyword Args:
+            seed: seeds the evaluation environment before its reset.
+            break_when_any_done: stop when any environment is done (TorchRL's rollout flag).
+
+        Returns:
+            A tensordict of shape ``[N, E', num_steps]`` with an ``"agent"`` entry.
+
+        Raises:
+            ValueError: if ``num_steps`` is missing (and the env has no ``max_steps``) or not positive.
+        """
+        env = self.eval_env
+        if num_steps is None:
+            num_steps = getattr(env, "max_steps", None)
+        if not isinstance(num_steps, int) or isinstance(num_steps, bool) or num_steps < 1:
+            raise ValueError(
+                f"num_steps: expected a positive integer (the environment has no max_steps to default "
+                f"to), got {num_steps!r}."
+            )
+        if seed is not None:
+            env.set_seed(seed)
+        with set_exploration_type(ExplorationType.DETERMINISTIC):
+            rollout = env.rollout(
+                num_steps, self.policy, break_when_any_done=break_when_any_done, auto_reset=True
+            )
+        return self._to_population_layout(rollout, workers=False)
+
+
+def _find_population(policy: nn.Module) -> PopulationModule:
+    if not isinstance(policy, nn.Module):
+        raise ValueError(f"policy: expected a TensorDict module, got {type(policy).__name__}.")
+    found = [m for m in policy.modules() if isinstance(m, PopulationModule)]
+    if len(found) != 1:
+        raise ValueError(
+            "policy: expected a module containing exactly one PopulationModule (the stacked agents, "
+            f"e.g. from make_population_actor), found {len(found)}."
+        )
+    return found[0]

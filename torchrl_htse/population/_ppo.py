@@ -1,0 +1,335 @@
+"""Population PPO: one vectorised clipped-PPO update for N independent agents.
+
+One :class:`~torchrl.objectives.ClipPPOLoss` and one :class:`~torchrl.objectives.value.GAE` act on
+the whole population: actor and critic are :class:`~torchrl_htse.collectors.PopulationModule`
+networks (stacked parameters, vmapped), the batch keeps its leading agent dimension
+``[N, minibatch]``, and the loss is reduced per agent. Agents stay independent: agent ``i``'s loss
+depends only on agent ``i``'s data and parameters, advantages are normalised per agent, gradients
+are clipped per agent and the optimiser (:class:`PopulationAdam`) keeps per-agent state.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from torch import nn
+from torchrl.objectives import ClipPPOLoss
+from torchrl.objectives.value import GAE
+
+from torchrl_htse._keys import ACTION, ACTION_LOG_PROB, DONE, NEXT, REWARD, TERMINATED
+from torchrl_htse.collectors import PopulationModule
+
+from ._optim import PopulationAdam, clip_grad_norm_per_agent
+from ._stats import episode_returns
+
+__all__ = ["PopulationPPO"]
+
+
+class PopulationPPO(nn.Module):
+    """Trains N PPO agents at once with one vectorised update (Schulman et al., 2017, Eq. 7).
+
+    Each call to :meth:`update` takes a batch ``[N, ..., T]`` (time last, as a
+    :class:`~torchrl_htse.collectors.PopulationCollector` yields it), computes GAE advantages for
+    every agent, then runs ``num_epochs`` passes of minibatch clipped-PPO steps. A minibatch holds
+    ``minibatch_size`` samples *per agent* (``[N, minibatch_size]``), drawn from that agent's own
+    data; each agent's loss is the mean over its samples, and the population loss is their sum, so
+    agent ``i``'s gradient is exactly what a separate PPO learner would get. Advantages are
+    normalised per agent and per minibatch, gradients are clipped to ``max_grad_norm`` per agent,
+    and :class:`PopulationAdam` keeps per-agent moments and step counts.
+
+    Defaults follow the paper's PPO settings (lr 3e-4, minibatch 128, gamma 0.99); the rest are
+    common PPO choices (GAE lambda 0.95, clip 0.2, 10 epochs, value coefficient 0.5, gradient
+    norm 0.5, no entropy bonus).
+
+    Args:
+        actor: a sampling actor around a :class:`~torchrl_htse.collectors.PopulationModule`
+            (e.g. :func:`~torchrl_htse.collectors.make_population_actor`), writing
+            ``action_log_prob`` when collecting.
+        critic: a :class:`~torchrl_htse.collectors.PopulationModule` of value networks writing
+            ``state_value`` (or a module containing exactly one).
+
+    Keyword Args:
+        lr: Adam learning rate.
+        minibatch_size: samples per agent in one gradient step.
+        num_epochs: passes over the batch per update.
+        gamma: discount factor.
+        lmbda: GAE lambda.
+        clip_epsilon: PPO clipping range.
+        entropy_coeff: weight of the entropy bonus (0 disables it).
+        critic_coeff: weight of the value loss.
+        loss_critic_type: ``"l2"``, ``"l1"`` or ``"smooth_l1"``.
+        max_grad_norm: per-agent gradient norm limit; ``None`` disables clipping.
+        normalize_advantage: normalise advantages (per agent, per minibatch).
+        generator: random generator for the minibatch permutations (default: torch's global one).
+        loss_kwargs: further keyword arguments for :class:`~torchrl.objectives.ClipPPOLoss`.
+
+    Raises:
+        ValueError: if actor and critic hold different population sizes, a trainable parameter is
+            not stacked per agent, or a hyperparameter is out of range.
+
+    Examples:
+        >>> import torch
+        >>> from torch import nn
+        >>> from tensordict.nn import NormalParamExtractor, TensorDictModule
+        >>> from torchrl.modules import ValueOperator
+        >>> from torchrl_htse.collectors import PopulationCollector, PopulationModule, make_population_actor
+        >>> from torchrl_htse.envs import PointEnv
+        >>> from torchrl_htse.population import PopulationPPO
+        >>> torch.manual_seed(0)  # doctest: +ELLIPSIS
+        <torch._C.Generator object at ...>
+        >>> N, E = 4, 8
+        >>> env = PointEnv((N, E), seed=0)
+        >>> actor = make_population_actor(
+        ...     [TensorDictModule(nn.Sequential(nn.Linear(6, 4), NormalParamExtractor()),
+        ...                       ["observation"], ["loc", "scale"]) for _ in range(N)],
+        ...     env.action_spec_unbatched,
+        ... )
+        >>> critic = PopulationModule([ValueOperator(nn.Linear(6, 1), ["observation"]) for _ in range(N)])
+        >>> ppo = PopulationPPO(actor, critic, minibatch_size=64, num_epochs=2)
+        >>> collector = PopulationCollector(env, actor, frames_per_batch=N * E * 32, total_frames=N * E * 64,
+        ...                                 eval_env=PointEnv((N, 1)))
+        >>> for data in collector:
+        ...     stats = ppo.update(data)  # one vectorised update for all agents
+        ...     collector.update_policy_weights_()
+        >>> stats.batch_size, sorted(stats.keys())[:4]
+        (torch.Size([4]), ['clip_fraction', 'entropy', 'explained_variance', 'grad_norm'])
+        >>> ppo.reset_agent(2)  # agent 2 mutated: fresh critic and optimiser state
+        >>> collector.shutdown()
+    """
+
+    def __init__(
+        self,
+        actor: TensorDictModuleBase,
+        critic: TensorDictModuleBase,
+        *,
+        lr: float = 3e-4,
+        minibatch_size: int = 128,
+        num_epochs: int = 10,
+        gamma: float = 0.99,
+        lmbda: float = 0.95,
+        clip_epsilon: float = 0.2,
+        entropy_coeff: float = 0.0,
+        critic_coeff: float = 0.5,
+        loss_critic_type: str = "l2",
+        max_grad_norm: float | None = 0.5,
+        normalize_advantage: bool = True,
+        generator: torch.Generator | None = None,
+        loss_kwargs: dict[str, Any] | None = None,
+    ) -> None:
+        super().__init__()
+        self.actor_population = _find_population(actor, "actor")
+        self.critic_population = _find_population(critic, "critic")
+        n = self.actor_population.num_agents
+        if self.critic_population.num_agents != n:
+            raise ValueError(
+                f"critic: holds {self.critic_population.num_agents} agents, the actor holds {n}; "
+                "they must match."
+            )
+        _positive_int(minibatch_size, "minibatch_size")
+        _positive_int(num_epochs, "num_epochs")
+        if not 0 <= gamma <= 1:
+            raise ValueError(f"gamma: expected a float in [0, 1], got {gamma!r}.")
+        if not 0 <= lmbda <= 1:
+            raise ValueError(f"lmbda: expected a float in [0, 1], got {lmbda!r}.")
+        if not clip_epsilon > 0:
+            raise ValueError(f"clip_epsilon: expected a positive float, got {clip_epsilon!r}.")
+        if entropy_coeff < 0 or critic_coeff < 0:
+            raise ValueError(
+                f"entropy_coeff, critic_coeff: expected non-negative floats, got {entropy_coeff!r}, "
+                f"{critic_coeff!r}."
+            )
+        if max_grad_norm is not None and not max_grad_norm > 0:
+            raise ValueError(f"max_grad_norm: expected a positive float or None, got {max_grad_norm!r}.")
+        self.num_agents = n
+        self.minibatch_size = minibatch_size
+        self.num_epochs = num_epochs
+        self.clip_epsilon = float(clip_epsilon)
+        self.max_grad_norm = max_grad_norm
+        self.generator = generator
+        self.actor = actor
+        self.critic = critic
+        self.loss_module = ClipPPOLoss(
+            actor,
+            critic,
+            clip_epsilon=clip_epsilon,
+            entropy_bonus=entropy_coeff > 0,
+            entropy_coeff=entropy_coeff if entropy_coeff > 0 else None,
+            critic_coeff=critic_coeff,
+            loss_critic_type=loss_critic_type,
+            normalize_advantage=normalize_advantage,
+            normalize_advantage_exclude_dims=(0,),  # statistics per agent
+            reduction="none",  # reduced per agent below
+            **(loss_kwargs or {}),
+        )
+        self.advantage_module = GAE(gamma=gamma, lmbda=lmbda, value_network=critic, average_gae=False)
+        params = list(self.loss_module.parameters())
+        self.optimizer = PopulationAdam(params, n, lr=lr)
+        self._params = params
+        self.num_updates = 0
+
+    # ------------------------------------------------------------------ update
+    def _check_batch(self, data: TensorDictBase) -> None:
+        if not isinstance(data, TensorDictBase):
+            raise ValueError(f"data: expected a TensorDict, got {type(data).__name__}.")
+        if data.batch_dims < 2 or data.batch_size[0] != self.num_agents:
+            raise ValueError(
+                f"data: expected a batch of shape [N, ..., T] with N = {self.num_agents} agents first and "
+                f"time last, got batch_size={list(data.batch_size)}."
+            )
+        keys = self.loss_module.tensor_keys
+        needed = [
+            *self.actor_population.in_keys,
+            keys.action,
+            keys.sample_log_prob,
+            (NEXT, REWARD),
+            (NEXT, DONE),
+            (NEXT, TERMINATED),
+        ]
+        present = set(data.keys(include_nested=True))
+        missing = [k for k in needed if k not in present]
+        if missing:
+            raise ValueError(
+                f"data: missing entries {missing}; a collected batch with sampled actions and their "
+                f"log-probabilities ('{ACTION}', '{ACTION_LOG_PROB}') is expected."
+            )
+
+    def update(self, data: TensorDictBase) -> TensorDict:
+        """Runs one PPO update of all agents on ``data`` and returns per-agent statistics.
+
+        Args:
+            data: a collected batch ``[N, ..., T]`` (time last). GAE entries (``advantage``,
+                ``value_target``, ``state_value``) are written into it.
+
+        Returns:
+            A tensordict of batch size ``[N]`` with, per agent: ``return`` (mean return of the
+            episodes ending in the batch, NaN if none; see :func:`episode_returns`), ``reward``
+            (mean step reward), ``loss_objective``, ``loss_critic``, ``loss_entropy`` and
+            ``grad_norm`` (means over the gradient steps, norm before clipping), and, measured on
+            the whole batch after the update, ``kl`` (KL(old || new), the k3 estimator),
+            ``clip_fraction`` (share of samples whose probability ratio left ``1 +- clip_epsilon``),
+            ``entropy`` (one-sample Monte-Carlo estimate) and ``explained_variance`` of the value
+            network before the update.
+
+        Raises:
+            ValueError: if ``data`` is not ``[N, ..., T]`` or lacks the entries PPO needs.
+        """
+        self._check_batch(data)
+        n = self.num_agents
+        if data._has_names():
+            data.names = None
+        with torch.no_grad():
+            self.advantage_module(data)
+        flat = data.reshape(n, -1)
+        num_samples = flat.batch_size[1]
+        mb = min(self.minibatch_size, num_samples)
+        sums = {k: torch.zeros(n) for k in ("loss_objective", "loss_critic", "loss_entropy", "grad_norm")}
+        steps = 0
+        for _ in range(self.num_epochs):
+            perm = torch.randperm(num_samples, generator=self.generator)
+            for idx in perm.split(mb):
+                out = self.loss_module(flat[:, idx])
+                per_agent = {k: v.reshape(n, -1).mean(-1) for k, v in out.items() if k.startswith("loss_")}
+                loss = sum(per_agent.values()).sum()
+                self.optimizer.zero_grad(set_to_none=True)
+                loss.backward()
+                if self.max_grad_norm is not None:
+                    norms = clip_grad_norm_per_agent(self._params, self.max_grad_norm, n)
+                else:
+                    norms = clip_grad_norm_per_agent(self._params, float("inf"), n)
+                self.optimizer.step()
+                for k in ("loss_objective", "loss_critic", "loss_entropy"):
+                    if k in per_agent:
+                        sums[k] += per_agent[k].detach()
+                sums["grad_norm"] += norms
+                steps += 1
+        self.num_updates += 1
+        stats = {k: v / steps for k, v in sums.items()}
+        stats.update(self._policy_stats(flat))
+        stats["explained_variance"] = _explained_variance(flat)
+        stats["return"] = episode_returns(data)
+        stats["reward"] = data.get((NEXT, REWARD)).reshape(n, -1).mean(-1).detach()
+        return TensorDict(stats, batch_size=[n])
+
+    @torch.no_grad()
+    def _policy_stats(self, flat: TensorDictBase) -> dict[str, torch.Tensor]:
+        keys = self.loss_module.tensor_keys
+        n = self.num_agents
+        td = flat.select(*self.actor_population.in_keys, keys.action, keys.sample_log_prob).copy()
+        dist = self.actor.get_dist(td)
+        log_prob = dist.log_prob(td.get(keys.action))
+        log_ratio = (log_prob - td.get(keys.sample_log_prob)).reshape(n, -1)
+        ratio = log_ratio.exp()
+        kl = ((ratio - 1) - log_ratio).mean(-1)
+        clip_fraction = ((ratio - 1).abs() > self.clip_epsilon).float().mean(-1)
+        sample = dist.rsample()
+        entropy = -dist.log_prob(sample).reshape(n, -1).mean(-1)
+        return {"kl": kl, "clip_fraction": clip_fraction, "entropy": entropy}
+
+    # ------------------------------------------------------------------ per-agent operations
+    def reset_agent(
+        self,
+        agent: int,
+        *,
+        actor: nn.Module | TensorDictBase | None = None,
+        critic: nn.Module | TensorDictBase | None = None,
+        reset_critic: bool = True,
+    ) -> None:
+        """Prepares agent ``agent`` to learn afresh after a mutation.
+
+        Its optimiser state (moments, step count) is zeroed; the other agents' is kept.
+
+        Args:
+            agent: index in ``[0, N)``.
+
+        Keyword Args:
+            actor: new actor parameters for the agent (a module or a tensordict, see
+                :meth:`PopulationModule.set_agent`); ``None`` keeps the current ones (e.g. when
+                they were already replaced through the collector).
+            critic: new critic parameters; ``None`` re-initialises the critic if ``reset_critic``.
+            reset_critic: re-initialise the critic when ``critic`` is not given.
+
+        After this, call the collector's ``update_policy_weights_()`` so collection uses the new
+        actor (``PopulationCollector.set_agent`` does it for you).
+
+        Raises:
+            ValueError: if ``agent`` is out of range or the new parameters do not fit.
+        """
+        if actor is not None:
+            self.actor_population.set_agent(agent, actor)
+        if critic is not None:
+            self.critic_population.set_agent(agent, critic)
+        elif reset_critic:
+            self.critic_population.reset_agent(agent)
+        self.optimizer.reset_agent(agent)
+
+
+def _explained_variance(flat: TensorDictBase) -> torch.Tensor:
+    n = flat.batch_size[0]
+    value = flat.get("state_value").reshape(n, -1)
+    target = flat.get("value_target").reshape(n, -1)
+    return (1 - (target - value).var(-1) / target.var(-1).clamp(min=1e-8)).detach()
+
+
+def _positive_int(value: Any, name: str) -> None:
+    if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+        raise ValueError(f"{name}: expected a positive integer, got {value!r}.")
+
+
+def _find_population(module: nn.Module, name: str) -> PopulationModule:
+    if isinstance(module, PopulationModule):
+        return module
+    found: Sequence[PopulationModule] = (
+        [m for m in module.modules() if isinstance(m, PopulationModule)]
+        if isinstance(module, nn.Module)
+        else []
+    )
+    if len(found) != 1:
+        raise ValueError(
+            f"{name}: expected a PopulationModule or a module containing exactly one (stacked per-agent "
+            f"networks), found {len(found)}."
+        )
+    return found[0]
