@@ -5,6 +5,8 @@ PY := $(VENV)/bin/python
 # Named on the same pip line as the project so pip resolves the CPU build where a local wheel exists.
 TORCH_SPEC ?= torch>=2.11,<2.14
 STAMP := $(VENV)/.installed
+# The main job: the HTSE recipe on POINT once it has landed, the environment tour until then.
+RECIPE ?= $(if $(wildcard recipes/htse_point.py),recipes/htse_point.py,recipes/envs_demo.py)
 
 .PHONY: venv run test test-slow lint bench clean
 
@@ -17,7 +19,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 run: $(STAMP)
-	$(PY) recipes/htse_point.py $(ARGS)
+	$(PY) $(RECIPE) $(ARGS)
 
 test: $(STAMP)
 	$(PY) -m pytest $(ARGS)
@@ -31,7 +33,7 @@ lint: $(STAMP)
 	$(PY) -m ruff format --check torchrl_htse tests benchmarks recipes
 
 bench: $(STAMP)
-	$(PY) benchmarks/env_throughput.py
+	for b in benchmarks/*.py; do $(PY) $$b || exit 1; done
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache

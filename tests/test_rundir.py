@@ -1,0 +1,76 @@
+"""Tests of the run directory and the figures (torchrl_htse.rundir, torchrl_htse.plotting)."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+
+import pytest
+import torch
+
+from torchrl_htse.envs import MAZE_LAYOUT
+from torchrl_htse.plotting import plot_trajectories, save_figure
+from torchrl_htse.rundir import RunDirectory, atomic_write_bytes
+
+
+@dataclass
+class _Cfg:
+    lr: float = 3e-4
+    name: str = "x"
+
+
+def test_config_and_summary_are_json(tmp_path):
+    run = RunDirectory(tmp_path, "r")
+    run.write_config(_Cfg())
+    assert json.loads((run.path / "config.json").read_text()) == {"lr": 3e-4, "name": "x"}
+    run.write_json("summary.json", {"t": torch.tensor([1.0, 2.0])})
+    assert json.loads((run.path / "summary.json").read_text()) == {"t": [1.0, 2.0]}
+
+
+def test_two_runs_get_two_directories(tmp_path):
+    a, b = RunDirectory(tmp_path, "r"), RunDirectory(tmp_path, "r")
+    assert a.path != b.path and a.path.exists() and b.path.exists()
+
+
+def test_metrics_csv_appends_and_resumes(tmp_path):
+    run = RunDirectory(tmp_path, "r", exact_name=True)
+    run.log({"step": 1, "loss": 0.5})
+    again = RunDirectory(tmp_path, "r", exact_name=True)  # e.g. a resumed run
+    again.log({"step": 2, "loss": torch.tensor(0.25)})
+    assert (run.path / "metrics.csv").read_text().splitlines() == ["step,loss", "1,0.5", "2,0.25"]
+    with pytest.raises(ValueError, match="not in the CSV header"):
+        again.log({"step": 3, "other": 1})
+
+
+def test_checkpoint_round_trip_is_atomic(tmp_path):
+    run = RunDirectory(tmp_path, "r")
+    assert run.load_checkpoint() is None
+    run.save_checkpoint({"w": torch.arange(3), "iteration": 7})
+    state = run.load_checkpoint()
+    assert state["iteration"] == 7 and state["w"].tolist() == [0, 1, 2]
+    assert [p.name for p in run.checkpoints.iterdir()] == ["last.pt"], "no temporary file is left behind"
+
+
+def test_atomic_write_keeps_old_file_when_writing_fails(tmp_path, monkeypatch):
+    path = atomic_write_bytes(tmp_path / "f.bin", b"old")
+
+    def broken_replace(src, dst):
+        raise OSError("disk full")
+
+    monkeypatch.setattr("torchrl_htse.rundir.os.replace", broken_replace)
+    with pytest.raises(OSError):
+        atomic_write_bytes(path, b"new")
+    assert path.read_bytes() == b"old"
+
+
+def test_trajectory_figure_is_written(tmp_path):
+    fig = plot_trajectories(MAZE_LAYOUT, torch.rand(4, 20, 2) * 2, labels=list("abcd"), title="t")
+    out = save_figure(fig, tmp_path / "fig.png")
+    assert out.stat().st_size > 1000 and out.read_bytes()[:4] == b"\x89PNG"
+
+
+def test_trajectory_figure_refuses_bad_shapes():
+    with pytest.raises(ValueError, match="positions"):
+        plot_trajectories(MAZE_LAYOUT, torch.rand(4, 20, 3))
+    with pytest.raises(ValueError, match="labels"):
+        plot_trajectories(MAZE_LAYOUT, torch.rand(4, 20, 2), labels=["a"])

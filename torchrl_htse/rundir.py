@@ -1,0 +1,134 @@
+"""The run directory every recipe writes: config, metrics CSV, checkpoints, figures, summary.
+
+Every file is written atomically (a temporary file in the same folder, then renamed into place), so
+a crash never leaves a half-written checkpoint or config behind.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import io
+import json
+import os
+import time
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import torch
+
+
+def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
+    """Write ``data`` to ``path`` so that readers see either the old file or the whole new one.
+
+    Examples:
+        >>> import tempfile
+        >>> p = atomic_write_bytes(Path(tempfile.mkdtemp()) / "a.txt", b"hello")
+        >>> p.read_bytes()
+        b'hello'
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    with open(tmp, "wb") as f:
+        f.write(data)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+    return path
+
+
+def _jsonable(obj: Any) -> Any:
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        return {k: _jsonable(v) for k, v in dataclasses.asdict(obj).items()}
+    if isinstance(obj, Mapping):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, Path):
+        return str(obj)
+    if isinstance(obj, torch.Tensor):
+        return obj.tolist()
+    return obj
+
+
+class RunDirectory:
+    """A folder holding one run: ``config.json``, ``metrics.csv``, ``checkpoints/``, ``figures/``, ``summary.json``.
+
+    Args:
+        root: parent folder of all runs (e.g. ``runs``).
+        name: name of this run; a timestamp is appended unless ``exact_name`` is set.
+
+    Keyword Args:
+        exact_name: use ``root/name`` as it is (to resume a run).
+
+    Examples:
+        >>> import tempfile
+        >>> run = RunDirectory(tempfile.mkdtemp(), "demo")
+        >>> _ = run.write_config({"seed": 0})
+        >>> run.log({"step": 1, "eval/return": -3.5})
+        >>> run.log({"step": 2, "eval/return": -2.0})
+        >>> (run.path / "metrics.csv").read_text().splitlines()
+        ['step,eval/return', '1,-3.5', '2,-2.0']
+    """
+
+    def __init__(self, root: str | Path, name: str, *, exact_name: bool = False) -> None:
+        root = Path(root)
+        self.path = root / (name if exact_name else f"{name}-{time.strftime('%Y%m%d-%H%M%S')}")
+        suffix = 1
+        base = self.path
+        while not exact_name and self.path.exists():
+            self.path = base.with_name(f"{base.name}-{suffix}")
+            suffix += 1
+        self.path.mkdir(parents=True, exist_ok=True)
+        self.checkpoints = self.path / "checkpoints"
+        self.figures = self.path / "figures"
+        self._metric_fields: list[str] | None = self._existing_fields()
+
+    def _existing_fields(self) -> list[str] | None:
+        csv_path = self.path / "metrics.csv"
+        if not csv_path.exists():
+            return None
+        with open(csv_path, newline="") as f:
+            header = next(csv.reader(f), None)
+        return header
+
+    def write_config(self, config: Any) -> Path:
+        """Write a dataclass or mapping as ``config.json``."""
+        return self.write_json("config.json", config)
+
+    def write_json(self, name: str, payload: Any) -> Path:
+        """Write ``payload`` as JSON to ``name`` inside the run directory."""
+        return atomic_write_bytes(self.path / name, json.dumps(_jsonable(payload), indent=2).encode())
+
+    def log(self, metrics: Mapping[str, float | int | str]) -> None:
+        """Append one row to ``metrics.csv``; the first row fixes the columns, later rows may omit some."""
+        row = {k: (v.item() if isinstance(v, torch.Tensor) else v) for k, v in metrics.items()}
+        csv_path = self.path / "metrics.csv"
+        if self._metric_fields is None:
+            self._metric_fields = list(row)
+            buffer = io.StringIO()
+            csv.writer(buffer).writerow(self._metric_fields)
+            atomic_write_bytes(csv_path, buffer.getvalue().encode())
+        unknown = set(row) - set(self._metric_fields)
+        if unknown:
+            raise ValueError(f"metrics has keys not in the CSV header {self._metric_fields}: {sorted(unknown)}")
+        with open(csv_path, "a", newline="") as f:
+            csv.DictWriter(f, fieldnames=self._metric_fields).writerow(row)
+
+    def save_checkpoint(self, state: Mapping[str, Any], name: str = "last.pt") -> Path:
+        """``torch.save`` a state dict atomically to ``checkpoints/name``."""
+        buffer = io.BytesIO()
+        torch.save(dict(state), buffer)
+        return atomic_write_bytes(self.checkpoints / name, buffer.getvalue())
+
+    def load_checkpoint(self, name: str = "last.pt") -> dict[str, Any] | None:
+        """The checkpoint saved under ``name``, or None if there is none."""
+        path = self.checkpoints / name
+        return torch.load(path, weights_only=False) if path.exists() else None
+
+    def figure_path(self, name: str) -> Path:
+        """Where a figure called ``name`` goes (``figures/name``)."""
+        self.figures.mkdir(exist_ok=True)
+        return self.figures / name
