@@ -64,8 +64,8 @@ class NavigationGymEnv(gym.Env):
         x0, x1, y0, y1 = layout.arena
         v = 10.0 * max_speed  # the servos hold |v| <= max_speed; contacts cannot push it far past that
         self.observation_space = gym.spaces.Box(
-            np.array([x0, y0, 0.0, -v, -v, 0.0], dtype=np.float32),
-            np.array([x1, y1, 0.0, v, v, 0.0], dtype=np.float32),
+            np.array([x0, y0, -1.0, -v, -v, -v], dtype=np.float32),
+            np.array([x1, y1, 1.0, v, v, v], dtype=np.float32),
             dtype=np.float32,
         )
         self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
