@@ -1,0 +1,203 @@
+"""Fast greedy MAP inference for a DPP by incremental Cholesky updates (Chen, Zhang & Zhou, 2018)."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Literal, overload
+
+import torch
+
+from torchrl_htse.dpp._checks import SYMMETRY_RTOL, check_eps, check_int, check_tensor, compute_dtype
+
+__all__ = ["greedy_map"]
+
+
+@torch.no_grad()
+def greedy_core(
+    diag: torch.Tensor,
+    rows: Callable[[torch.Tensor], torch.Tensor],
+    k: int,
+    eps: float,
+    bonus: torch.Tensor | None = None,
+    tie_break: torch.Tensor | None = None,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Greedy MAP on a batch of kernels given their diagonals and a way to read one row per kernel.
+
+    Algorithm 1 of Chen et al. (2018). With ``Y`` the items picked so far, ``d2[i]`` is the gain
+    ``det(L_{Y+i}) / det(L_Y)`` (the squared Cholesky pivot of ``i``) and row ``t`` of ``c`` is the
+    ``t``-th column of the Cholesky factor of ``L_Y`` extended to all items. Each step picks the
+    item of largest score, then updates every ``d2`` in ``O(N t)``: ``O(N k^2)`` time and
+    ``O(N k)`` memory in total; only ``k - 1`` rows of the kernel are ever read.
+
+    Args:
+        diag: the kernel diagonals, ``[B, N]``.
+        rows: maps item indices ``[B]`` to the matching kernel rows ``[B, N]``.
+        k: the largest number of picks.
+        eps: an item is a candidate only while its gain is above ``eps``; a batch element stops at
+            its first step without candidates.
+        bonus: optional ``[B, N]`` log-weights; when given, the score is ``log(gain) + bonus``
+            (the greedy step on ``Diag(exp(bonus / 2)) L Diag(exp(bonus / 2))`` without forming it),
+            otherwise the score is the gain itself. The ``eps`` test always applies to the gain.
+        tie_break: optional ``[B, N]``; among items of exactly equal best score, the one with the
+            largest ``tie_break`` wins (otherwise, and among equal ``tie_break``, the lowest index).
+
+    Returns:
+        ``picks``: ``[B, k]`` item indices in pick order, ``-1`` after a batch element stopped;
+        ``gains``: ``[B, k]`` the gain of each pick, ``1`` where ``picks`` is ``-1``.
+    """
+    batch, n = diag.shape
+    dtype, device = diag.dtype, diag.device
+    arange = torch.arange(batch, device=device)
+    neg_inf = torch.tensor(float("-inf"), dtype=dtype, device=device)
+    tiny = torch.finfo(dtype).tiny
+    d2 = diag.clone()  # picked items are set to -inf, so they are never candidates again
+    c = diag.new_zeros(batch, k, n)
+    picked, picked_gain, still_active = [], [], []
+    active = torch.ones(batch, dtype=torch.bool, device=device)
+    for t in range(k):
+        if bonus is None:
+            gain, j = d2.max(dim=-1)
+            if tie_break is not None:
+                j = torch.where(d2 == gain.unsqueeze(-1), tie_break, neg_inf).argmax(dim=-1)
+            active = active & (gain > eps)
+        else:
+            best, j = torch.where(d2 > eps, d2.log() + bonus, neg_inf).max(dim=-1)
+            gain = d2.gather(-1, j.unsqueeze(-1)).squeeze(-1)
+            active = active & (best > neg_inf)
+        if not bool(active.any()):
+            break
+        picked.append(j)
+        picked_gain.append(gain)
+        still_active.append(active)
+        if t + 1 == k:
+            break
+        # e_i = (L_ji - <c_j, c_i>) / sqrt(d2_j): the new Cholesky column, for every item i.
+        e = rows(j)
+        if t:
+            e = e - torch.bmm(c[arange, :t, j].unsqueeze(1), c[:, :t]).squeeze(1)
+        e = e * gain.clamp_min(tiny).rsqrt().unsqueeze(-1)
+        c[:, t] = e
+        d2 = d2.addcmul(e, e, value=-1)
+        d2.index_put_((arange, j), neg_inf)
+
+    picks = torch.full((batch, k), -1, dtype=torch.long, device=device)
+    gains = torch.ones(batch, k, dtype=dtype, device=device)
+    if picked:
+        m, kept = len(picked), torch.stack(still_active, dim=-1)
+        picks[:, :m] = torch.where(kept, torch.stack(picked, dim=-1), -1)
+        gains[:, :m] = torch.where(kept, torch.stack(picked_gain, dim=-1), 1.0)
+    return picks, gains
+
+
+def check_diagonal(fn: str, diag: torch.Tensor) -> torch.Tensor:
+    """Checks that the diagonals ``[B, N]`` are finite and non-negative; returns ``max |L_ii|`` per kernel."""
+    scale = diag.abs().amax(dim=-1)  # NaN and inf propagate into it
+    rtol = SYMMETRY_RTOL[diag.dtype]
+    if not bool((torch.isfinite(scale) & (diag >= -rtol * scale.unsqueeze(-1)).all(dim=-1)).all()):
+        if not bool(torch.isfinite(scale).all()):
+            raise ValueError(f"{fn}: kernel must be finite (no NaN or inf)")
+        raise ValueError(f"{fn}: kernel must be positive semidefinite, got a negative diagonal entry")
+    return scale
+
+
+def check_read_rows(fn: str, kernel: torch.Tensor, picks: torch.Tensor, scale: torch.Tensor) -> None:
+    """Checks the kernel rows of the picked items: finite, and equal to the matching columns.
+
+    These rows and the diagonal are the only entries the greedy reads, so the result equals the
+    result for the symmetric kernel that agrees with them; checking them keeps the cost
+    ``O(N k)`` where a full check would be ``O(N^2)``. Padding (``-1``) checks row 0, a real row.
+    """
+    arange = torch.arange(kernel.shape[0], device=kernel.device).unsqueeze(-1)
+    index = picks.clamp_min(0)
+    gap = (kernel[arange, index] - kernel.transpose(-2, -1)[arange, index]).abs()  # NaN if either is
+    rtol = SYMMETRY_RTOL[kernel.dtype]
+    if not bool((gap <= rtol * scale[:, None, None]).all()):
+        if not bool(torch.isfinite(gap).all()):
+            raise ValueError(f"{fn}: kernel must be finite (no NaN or inf)")
+        raise ValueError(
+            f"{fn}: kernel must be symmetric (|L_ij - L_ji| <= {rtol:g} * max_i |L_ii|), "
+            f"got a gap of {gap.max().item():.3g}"
+        )
+
+
+@overload
+def greedy_map(
+    kernel: torch.Tensor, k: int, eps: float = ..., *, return_log_det: Literal[False] = ...
+) -> torch.Tensor: ...
+@overload
+def greedy_map(
+    kernel: torch.Tensor, k: int, eps: float = ..., *, return_log_det: Literal[True]
+) -> tuple[torch.Tensor, torch.Tensor]: ...
+def greedy_map(
+    kernel: torch.Tensor, k: int, eps: float = 1e-10, *, return_log_det: bool = False
+) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor]:
+    """Greedy MAP inference for a DPP: approximately ``argmax_{|Y| <= k} det(L_Y)``, Eq. (1) and (9).
+
+    Fast greedy MAP of Chen, Zhang & Zhou ("Fast greedy MAP inference for determinantal point
+    process to improve recommendation diversity", NeurIPS 2018): incremental Cholesky updates,
+    ``O(N k^2)`` time and ``O(N k)`` memory beyond the kernel. The first pick is the item with the
+    largest diagonal entry; each next pick maximises the gain ``det(L_{Y+j}) / det(L_Y)``. The
+    search stops early, returning fewer than ``k`` items, as soon as the best gain is not above
+    ``eps`` (the kernel's rank is used up). Ties go to the lowest index.
+
+    Args:
+        kernel: a positive semidefinite kernel ``[N, N]`` or a batch of them ``[..., N, N]``; float32
+            and float64 are computed in their own precision, other dtypes in float32.
+        k: the largest number of items to pick, in ``[1, N]``.
+        eps: stopping threshold on the gain, in ``[0, inf)``. It is absolute: scale it with the
+            kernel. In float32 a rank-deficient kernel leaves gains of about ``1e-7 * max(diag)``
+            instead of zero, so raise ``eps`` to about ``1e-5 * max(diag)`` there.
+
+    Keyword Args:
+        return_log_det: also return ``log det(L_Y)`` of the picked set (``0`` for an empty set).
+
+    Returns:
+        The picked indices in pick order, a LongTensor ``[..., m]`` where ``m <= k`` is the largest
+        number of picks over the batch; a batch element that stopped earlier is padded with ``-1``
+        (its count is ``(index >= 0).sum(-1)``). For a single kernel there is no padding: ``m`` is
+        its own count. With ``return_log_det=True``, a tuple ``(index, log_det)``, ``log_det`` of
+        shape ``[...]`` in the compute dtype.
+
+    Raises:
+        ValueError: if the kernel is not a square float tensor, has a non-finite or negative diagonal
+            entry, or is not symmetric or finite on the rows the greedy reads (the picked items'
+            rows; other entries cannot change the result and are not checked, which keeps the
+            checks ``O(N k)``); if ``k`` or ``eps`` is out of range. Positive semidefiniteness is
+            not checked beyond the diagonal.
+
+    Examples:
+        >>> import torch
+        >>> from torchrl_htse.dpp import greedy_map
+        >>> emb = torch.tensor([[1.0, 0.0], [0.9, 0.1], [0.0, 1.0]])
+        >>> kernel = emb @ emb.T
+        >>> greedy_map(kernel, k=2)
+        tensor([0, 2])
+        >>> greedy_map(kernel, k=3)  # the kernel has rank 2: the search stops after two picks
+        tensor([0, 2])
+        >>> index, log_det = greedy_map(kernel, k=2, return_log_det=True)
+        >>> round(log_det.item(), 4)  # log det of [[1, 0], [0, 1]]
+        0.0
+        >>> greedy_map(torch.stack([kernel, torch.eye(3)]), k=3)  # a batch, padded with -1
+        tensor([[ 0,  2, -1],
+                [ 0,  1,  2]])
+    """
+    fn = "greedy_map"
+    kernel = check_tensor(fn, "kernel", kernel, min_ndim=2, finite=False)
+    if kernel.shape[-1] != kernel.shape[-2]:
+        raise ValueError(f"{fn}: kernel must be square [..., N, N], got shape {tuple(kernel.shape)}")
+    n = kernel.shape[-1]
+    k = check_int(fn, "k", k, 1, n)
+    eps = check_eps(fn, eps)
+    batch_shape = kernel.shape[:-2]
+    kernel = kernel.to(compute_dtype(kernel)).reshape(-1, n, n)
+    diag = torch.diagonal(kernel, dim1=-2, dim2=-1)
+    scale = check_diagonal(fn, diag)
+    arange = torch.arange(kernel.shape[0], device=kernel.device)
+    picks, gains = greedy_core(diag, lambda j: kernel[arange, j], k, eps)
+    check_read_rows(fn, kernel, picks, scale)
+
+    m = int((picks >= 0).sum(-1).max()) if picks.numel() else 0
+    index = picks[:, :m].reshape(*batch_shape, m)
+    if not return_log_det:
+        return index
+    return index, gains.log().sum(-1).reshape(batch_shape)
