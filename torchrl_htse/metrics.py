@@ -1,0 +1,304 @@
+"""Quality and diversity metrics of a population, computed the same way for every algorithm.
+
+Every function takes plain tensors (per-agent returns, trajectories ``[N, T, 2]``, final positions),
+so HTSE, DvD-PPO and QD-PPO are graded by one implementation. The diversity measures that grade a
+method never use that method's own embedding model: route classes come from the task, and the Vendi
+score uses an RBF kernel over resampled xy trajectories.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import torch
+
+from .objectives import trajectory_distance
+
+
+def signed_log(x: torch.Tensor) -> torch.Tensor:
+    """``sign(x) * log(1 + |x|)``: the paper's ``sign(r) log|r|`` reward scale, finite at 0.
+
+    For ``|x| >> 1`` (the returns of POINT and MAZE are in the tens to thousands) it equals the
+    paper's transform to within ``1 / |x|``; unlike it, it is monotone and finite near 0.
+
+    Examples:
+        >>> signed_log(torch.tensor([-99.0, 0.0, 99.0]))
+        tensor([-4.6052,  0.0000,  4.6052])
+    """
+    return torch.sign(x) * torch.log1p(x.abs())
+
+
+def median_agent_return(returns: torch.Tensor) -> torch.Tensor:
+    """Return of the median-performance agent (``returns [N]``; the lower median for even N).
+
+    Examples:
+        >>> median_agent_return(torch.tensor([-5.0, -1.0, -3.0, -2.0]))
+        tensor(-3.)
+    """
+    return _check_vector(returns, "returns").median()
+
+
+def success_rate(reached_goal: torch.Tensor) -> float:
+    """Share of agents that reached the goal (``reached_goal [N]`` bool).
+
+    Examples:
+        >>> success_rate(torch.tensor([True, False, True, True]))
+        0.75
+    """
+    return _check_vector(reached_goal, "reached_goal").float().mean().item()
+
+
+def distinct_routes(route_classes: torch.Tensor, mask: torch.Tensor | None = None) -> int:
+    """Number of distinct route classes among all agents, or among those selected by ``mask``.
+
+    Examples:
+        >>> classes = torch.tensor([1, 2, 1, 0])
+        >>> distinct_routes(classes), distinct_routes(classes, mask=torch.tensor([True, False, True, False]))
+        (3, 1)
+    """
+    route_classes = _check_vector(route_classes, "route_classes")
+    if mask is not None:
+        route_classes = route_classes[_check_vector(mask, "mask")]
+    return int(route_classes.unique().numel())
+
+
+def grid_cells(
+    positions: torch.Tensor, arena: Sequence[float], cells: tuple[int, int] = (10, 10)
+) -> torch.Tensor:
+    """Index of the grid cell of each position ``[..., 2]`` on a ``cells`` grid over ``arena``.
+
+    ``arena = (x_min, x_max, y_min, y_max)``; positions on or outside the border fall in the border
+    cells. Cells are numbered row-major, ``iy * cells[0] + ix``.
+
+    Examples:
+        >>> grid_cells(torch.tensor([[0.05, 0.05], [0.95, 0.15]]), (0.0, 1.0, 0.0, 1.0), (10, 10)).tolist()
+        [0, 19]
+    """
+    x0, x1, y0, y1 = (float(v) for v in arena)
+    nx, ny = cells
+    if not (x1 > x0 and y1 > y0):
+        raise ValueError(f"arena must be (x_min, x_max, y_min, y_max) with max > min, got {tuple(arena)}")
+    if nx < 1 or ny < 1:
+        raise ValueError(f"cells must be two positive ints, got {cells}")
+    ix = ((positions[..., 0] - x0) / (x1 - x0) * nx).floor().long().clamp(0, nx - 1)
+    iy = ((positions[..., 1] - y0) / (y1 - y0) * ny).floor().long().clamp(0, ny - 1)
+    return iy * nx + ix
+
+
+def grid_archive_scores(
+    final_positions: torch.Tensor,
+    returns: torch.Tensor,
+    arena: Sequence[float],
+    *,
+    cells: tuple[int, int] = (10, 10),
+    offset: float,
+) -> dict[str, float]:
+    """Coverage and QD-score of an elitist grid archive over final positions (pyribs/QDax definitions).
+
+    Each agent is inserted into the cell of its final position; a cell keeps its best return.
+
+    * ``coverage`` = occupied cells / all cells (in [0, 1]);
+    * ``qd_score`` = sum over occupied cells of ``best_return - offset``; ``offset`` must be a lower
+      bound on the return (the task's worst possible return) so that every term is non-negative,
+      and fixed per task so that methods can be compared (see :func:`worst_return`);
+    * ``normalized_qd_score`` = ``qd_score`` / number of cells.
+
+    Examples:
+        >>> final = torch.tensor([[0.1, 0.1], [0.15, 0.12], [0.9, 0.9]])
+        >>> s = grid_archive_scores(final, torch.tensor([-3.0, -1.0, -2.0]), (0, 1, 0, 1), cells=(2, 2), offset=-10.0)
+        >>> s["coverage"], s["qd_score"]  # cells {0: best -1, 3: -2} -> (10 - 1) + (10 - 2)
+        (0.5, 17.0)
+    """
+    returns = _check_vector(returns, "returns").to(torch.float64)
+    if final_positions.shape != (returns.shape[0], 2):
+        raise ValueError(f"final_positions must have shape [N, 2] = {(returns.shape[0], 2)}, got {tuple(final_positions.shape)}")
+    if (returns < offset).any():
+        raise ValueError(f"offset ({offset}) must not exceed any return (min {returns.min().item()})")
+    cell = grid_cells(final_positions, arena, cells)
+    total = cells[0] * cells[1]
+    best = torch.full((total,), -math.inf, dtype=torch.float64).scatter_reduce(0, cell, returns, reduce="amax")
+    occupied = torch.isfinite(best)
+    qd = (best[occupied] - offset).sum().item()
+    return {"coverage": occupied.sum().item() / total, "qd_score": qd, "normalized_qd_score": qd / total}
+
+
+def worst_return(layout) -> float:
+    """A lower bound on the return of a navigation task: the farthest arena corner for every step.
+
+    Used as the QD-score offset, so that it is the same for every method.
+
+    Examples:
+        >>> from torchrl_htse.envs import POINT_LAYOUT
+        >>> round(worst_return(POINT_LAYOUT), 1)  # 200 steps at squared distance 1.7^2 + 1^2
+        -778.0
+    """
+    x0, x1, y0, y1 = layout.arena
+    gx, gy = layout.goal
+    far = max((cx - gx) ** 2 + (cy - gy) ** 2 for cx in (x0, x1) for cy in (y0, y1))
+    return -far * layout.max_steps
+
+
+def trajectory_distance_stats(positions: torch.Tensor) -> dict[str, float]:
+    """Mean and minimum pairwise trajectory distance (sum over time of xy distances) over agents ``[N, T, 2]``.
+
+    Examples:
+        >>> a = torch.zeros(3, 4, 2)
+        >>> a[1] += 1.0; a[2] += 3.0      # offsets along both axes
+        >>> {k: round(v, 3) for k, v in trajectory_distance_stats(a).items()}
+        {'mean_pairwise_distance': 11.314, 'min_pairwise_distance': 5.657}
+    """
+    positions = _check_trajectories(positions)
+    n = positions.shape[0]
+    if n < 2:
+        raise ValueError(f"positions must hold at least 2 trajectories, got {n}")
+    d = trajectory_distance(positions, positions, pairwise=True)
+    upper = d[torch.triu_indices(n, n, 1).unbind()]
+    return {"mean_pairwise_distance": upper.mean().item(), "min_pairwise_distance": upper.min().item()}
+
+
+def resample_trajectories(
+    positions: torch.Tensor, num_points: int = 32, lengths: torch.Tensor | None = None
+) -> torch.Tensor:
+    """Resample each trajectory ``[N, T, 2]`` (its first ``lengths[i]`` steps) to ``num_points`` steps.
+
+    Linear interpolation in time, so trajectories that end early (at the goal) and full-length ones
+    become comparable.
+
+    Examples:
+        >>> traj = torch.stack([torch.arange(5.0), torch.zeros(5)], -1)[None]  # x = 0..4
+        >>> resample_trajectories(traj, 3, lengths=torch.tensor([3]))[0, :, 0]  # first 3 steps: 0, 1, 2
+        tensor([0., 1., 2.])
+    """
+    positions = _check_trajectories(positions)
+    n, t, _ = positions.shape
+    if num_points < 2:
+        raise ValueError(f"num_points must be >= 2, got {num_points}")
+    if lengths is None:
+        lengths = torch.full((n,), t)
+    lengths = _check_vector(torch.as_tensor(lengths), "lengths")
+    if lengths.shape[0] != n or (lengths < 1).any() or (lengths > t).any():
+        raise ValueError(f"lengths must be {n} ints in [1, {t}], got {lengths.tolist()}")
+    frac = torch.linspace(0, 1, num_points, dtype=positions.dtype)
+    times = frac[None] * (lengths[:, None] - 1).to(positions.dtype)  # [N, P] fractional step index
+    lo = times.floor().long().clamp(max=t - 1)
+    hi = (lo + 1).clamp(max=t - 1)
+    w = (times - lo.to(times.dtype)).unsqueeze(-1)
+    gather = lambda idx: positions.gather(1, idx.unsqueeze(-1).expand(n, num_points, 2))  # noqa: E731
+    return gather(lo) * (1 - w) + gather(hi) * w
+
+
+def vendi_score(
+    positions: torch.Tensor,
+    *,
+    lengths: torch.Tensor | None = None,
+    num_points: int = 32,
+    bandwidth: float | None = None,
+) -> float:
+    """Vendi score (Friedman & Dieng, 2023) of trajectories under an RBF kernel over resampled xy paths.
+
+    ``VS = exp(-sum_i l_i log l_i)`` with ``l_i`` the eigenvalues of ``K / N``, ``K_ij =
+    exp(-||p_i - p_j||^2 / (2 h^2))`` over the flattened resampled paths divided by ``sqrt(num_points)``
+    (so ``||p_i - p_j||`` is an RMS distance between the paths, in metres). It is the effective number of distinct
+    trajectories: 1 for N identical ones, N for N far-apart ones.
+
+    Args:
+        positions: ``[N, T, 2]``.
+
+    Keyword Args:
+        lengths: valid steps per trajectory (see :func:`resample_trajectories`).
+        num_points: resampled length.
+        bandwidth: kernel width ``h`` in metres; default 0.1 of the trajectories' overall spatial extent
+            (max over x and y of the span of all points), so that the score is scale free.
+
+    Examples:
+        >>> same = torch.zeros(4, 10, 2)
+        >>> round(vendi_score(same), 3)
+        1.0
+        >>> far = torch.zeros(4, 10, 2) + torch.arange(4.0)[:, None, None] * 10
+        >>> round(vendi_score(far, bandwidth=1.0), 3)
+        4.0
+    """
+    paths = resample_trajectories(positions, num_points, lengths).to(torch.float64)
+    n = paths.shape[0]
+    if bandwidth is None:
+        flat = paths.reshape(-1, 2)
+        extent = (flat.max(0).values - flat.min(0).values).max().item()
+        bandwidth = 0.1 * extent if extent > 0 else 1.0
+    if not bandwidth > 0:
+        raise ValueError(f"bandwidth must be > 0, got {bandwidth}")
+    flat = paths.reshape(n, -1) / math.sqrt(num_points)
+    sq = torch.cdist(flat, flat).square()
+    kernel = torch.exp(-sq / (2 * bandwidth**2))
+    eig = torch.linalg.eigvalsh(kernel / n).clamp(min=0)
+    eig = eig[eig > 1e-12]
+    return math.exp(-(eig * eig.log()).sum().item())
+
+
+def population_metrics(
+    *,
+    returns: torch.Tensor,
+    positions: torch.Tensor,
+    reached_goal: torch.Tensor,
+    route_classes: torch.Tensor,
+    layout,
+    lengths: torch.Tensor | None = None,
+    cells: tuple[int, int] = (10, 10),
+) -> dict[str, float]:
+    """Every quality and diversity metric of one evaluation of a population of N agents.
+
+    Args (keyword only):
+        returns: episode return per agent ``[N]``.
+        positions: evaluation trajectory per agent ``[N, T, 2]``.
+        reached_goal: ``[N]`` bool.
+        route_classes: ``[N]`` route class per agent (``env.route_class``).
+        layout: the task's :class:`~torchrl_htse.envs.NavigationLayout` (arena, QD offset).
+        lengths: valid steps per trajectory (default: all ``T``); the final position is the last valid one.
+        cells: grid of the archive over final positions.
+
+    Returns:
+        A flat dict of floats, keys as logged under ``eval/``.
+
+    Examples:
+        >>> from torchrl_htse.envs import POINT_LAYOUT
+        >>> m = population_metrics(returns=torch.tensor([-60.0, -50.0, -70.0]), positions=torch.rand(3, 20, 2),
+        ...     reached_goal=torch.tensor([False, True, False]), route_classes=torch.tensor([0, 1, 0]),
+        ...     layout=POINT_LAYOUT)
+        >>> m["median_return"], m["success_rate"], m["routes"], m["routes_successful"]
+        (-60.0, 0.3333333432674408, 2, 1)
+    """
+    returns = _check_vector(returns, "returns").float()
+    positions = _check_trajectories(positions)
+    n, t, _ = positions.shape
+    if returns.shape[0] != n:
+        raise ValueError(f"returns must have one entry per trajectory ({n}), got {returns.shape[0]}")
+    last = (torch.full((n,), t) if lengths is None else torch.as_tensor(lengths)) - 1
+    final = positions[torch.arange(n), last]
+    metrics = {
+        "mean_return": returns.mean().item(),
+        "median_return": median_agent_return(returns).item(),
+        "max_return": returns.max().item(),
+        "median_return_signed_log": signed_log(median_agent_return(returns)).item(),
+        "success_rate": success_rate(reached_goal),
+        "routes": distinct_routes(route_classes),
+        "routes_successful": distinct_routes(route_classes, mask=reached_goal.bool()),
+    }
+    metrics.update(grid_archive_scores(final, returns, layout.arena, cells=cells, offset=worst_return(layout)))
+    if n >= 2:
+        metrics.update(trajectory_distance_stats(positions))
+        metrics["vendi_score"] = vendi_score(positions, lengths=lengths)
+    return metrics
+
+
+def _check_vector(x: torch.Tensor, name: str) -> torch.Tensor:
+    if not isinstance(x, torch.Tensor) or x.ndim != 1 or x.numel() == 0:
+        shape = tuple(x.shape) if isinstance(x, torch.Tensor) else type(x).__name__
+        raise ValueError(f"{name} must be a non-empty 1-D tensor [N], got {shape}")
+    return x
+
+
+def _check_trajectories(positions: torch.Tensor) -> torch.Tensor:
+    if not isinstance(positions, torch.Tensor) or positions.ndim != 3 or positions.shape[-1] != 2:
+        shape = tuple(positions.shape) if isinstance(positions, torch.Tensor) else type(positions).__name__
+        raise ValueError(f"positions must have shape [N, T, 2], got {shape}")
+    return positions
