@@ -100,3 +100,147 @@ def save_figure(fig: Figure, path: str | Path) -> Path:
     tmp.replace(path)
     plt.close(fig)
     return path
+
+
+def plot_best_trajectories(
+    layout: NavigationLayout,
+    positions: torch.Tensor,
+    returns: torch.Tensor,
+    *,
+    k: int = 5,
+    lengths: torch.Tensor | None = None,
+    title: str | None = None,
+    ax: Axes | None = None,
+) -> Figure:
+    """The trajectories of the ``k`` best agents over the layout (paper Fig. 3b).
+
+    Args:
+        layout: the task layout.
+        positions: one evaluation trajectory per agent, ``[N, T, 2]``.
+        returns: their returns ``[N]``; the ``k`` highest are drawn, labelled with agent index and return.
+
+    Keyword Args:
+        k: number of agents drawn (at most N).
+        lengths: valid steps per trajectory; steps after the end (e.g. after the goal) are not drawn.
+        title: axes title.
+        ax: axes to draw on.
+
+    Examples:
+        >>> from torchrl_htse.envs import POINT_LAYOUT
+        >>> fig = plot_best_trajectories(POINT_LAYOUT, torch.zeros(8, 10, 2), torch.arange(8.0), k=3)
+        >>> [line.get_label() for line in fig.axes[0].lines]
+        ['agent 7 (7.0)', 'agent 6 (6.0)', 'agent 5 (5.0)']
+        >>> plt.close(fig)
+    """
+    positions = torch.as_tensor(positions).detach().cpu()
+    returns = torch.as_tensor(returns).detach().cpu()
+    if returns.shape != positions.shape[:1]:
+        raise ValueError(f"returns must have one entry per trajectory ({positions.shape[0]}), got {tuple(returns.shape)}")
+    best = returns.argsort(descending=True)[: min(k, len(returns))]
+    if ax is None:
+        _, ax = plt.subplots(figsize=(5, 5))
+    draw_layout(ax, layout)
+    for i in best.tolist():
+        end = positions.shape[1] if lengths is None else int(lengths[i])
+        traj = positions[i, :end]
+        ax.plot(traj[:, 0], traj[:, 1], linewidth=1.4, label=f"agent {i} ({returns[i].item():.1f})")
+        ax.scatter(traj[0, 0], traj[0, 1], color="tab:orange", s=14, zorder=3)
+        ax.scatter(traj[-1, 0], traj[-1, 1], color="tab:purple", s=14, zorder=3)
+    ax.legend(fontsize=7, loc="best")
+    ax.set_title(title or f"best {len(best)} agents")
+    return ax.figure
+
+
+def plot_reward_curves(
+    iterations: torch.Tensor,
+    returns: torch.Tensor,
+    *,
+    mutations: Sequence[tuple[int, Sequence[int]]] = (),
+    signed_log_scale: bool = False,
+    title: str | None = None,
+    ax: Axes | None = None,
+) -> Figure:
+    """Reward curve of every agent, with the mutation events marked (paper Fig. 6a).
+
+    Args:
+        iterations: ``[I]`` iteration of each evaluation.
+        returns: ``[I, N]`` return of every agent at each evaluation.
+
+    Keyword Args:
+        mutations: ``(iteration, [mutated agents])`` per selection event; a dashed line marks the
+            iteration and a cross marks each mutated agent's curve there.
+        signed_log_scale: plot ``sign(r) log(1 + |r|)`` as the paper does.
+        title: axes title.
+        ax: axes to draw on.
+
+    Examples:
+        >>> fig = plot_reward_curves(torch.arange(4), -torch.rand(4, 3), mutations=[(2, [0, 2])])
+        >>> len(fig.axes[0].lines)  # 3 curves + 1 event line
+        4
+        >>> plt.close(fig)
+    """
+    iterations = torch.as_tensor(iterations).detach().cpu()
+    returns = torch.as_tensor(returns, dtype=torch.float32).detach().cpu()
+    if returns.ndim != 2 or returns.shape[0] != iterations.shape[0]:
+        raise ValueError(f"returns must have shape [I={iterations.shape[0]}, N], got {tuple(returns.shape)}")
+    if signed_log_scale:
+        returns = torch.sign(returns) * torch.log1p(returns.abs())
+    if ax is None:
+        _, ax = plt.subplots(figsize=(7, 4))
+    colors = [f"C{i % 10}" for i in range(returns.shape[1])]
+    for agent in range(returns.shape[1]):
+        ax.plot(iterations, returns[:, agent], color=colors[agent], linewidth=1.0, label=f"agent {agent}")
+    for iteration, agents in mutations:
+        ax.axvline(iteration, color="gray", linestyle="--", linewidth=0.8)
+        row = int(torch.searchsorted(iterations, torch.tensor(iteration)).clamp(max=len(iterations) - 1))
+        for agent in agents:
+            ax.scatter(iterations[row], returns[row, agent], marker="x", color=colors[agent], s=30, zorder=3)
+    ax.set_xlabel("iteration")
+    ax.set_ylabel("sign(r) log(1+|r|)" if signed_log_scale else "return")
+    ax.legend(fontsize=6, ncol=2, loc="lower right")
+    if title:
+        ax.set_title(title)
+    return ax.figure
+
+
+def plot_population_snapshots(
+    layout: NavigationLayout,
+    snapshots: dict[str, torch.Tensor],
+    *,
+    highlight: int | None = None,
+    lengths: dict[str, torch.Tensor] | None = None,
+) -> Figure:
+    """Every agent's trajectory at several moments side by side, e.g. before and after a selection (Fig. 6b/c).
+
+    Args:
+        layout: the task layout.
+        snapshots: title -> trajectories ``[N, T, 2]`` (agent ``i`` keeps its colour in every panel).
+
+    Keyword Args:
+        highlight: an agent index drawn thicker, with an arrow to its end point.
+        lengths: title -> valid steps per trajectory.
+
+    Examples:
+        >>> from torchrl_htse.envs import POINT_LAYOUT
+        >>> fig = plot_population_snapshots(POINT_LAYOUT, {"it 350": torch.zeros(4, 5, 2), "it 500": torch.ones(4, 5, 2)})
+        >>> len(fig.axes)
+        2
+        >>> plt.close(fig)
+    """
+    if not snapshots:
+        raise ValueError("snapshots must hold at least one entry")
+    fig, axes = plt.subplots(1, len(snapshots), figsize=(4.5 * len(snapshots), 4.5), squeeze=False)
+    for ax, (name, positions) in zip(axes[0], snapshots.items()):
+        positions = torch.as_tensor(positions).detach().cpu()
+        draw_layout(ax, layout)
+        for i, traj in enumerate(positions):
+            end = traj.shape[0] if lengths is None or name not in lengths else int(lengths[name][i])
+            traj = traj[:end]
+            width = 2.6 if i == highlight else 1.0
+            ax.plot(traj[:, 0], traj[:, 1], color=f"C{i % 10}", linewidth=width, label=f"agent {i}")
+            if i == highlight:
+                ax.annotate("", xy=tuple(traj[-1].tolist()), xytext=(traj[-1, 0].item() - 0.3, traj[-1, 1].item() + 0.3),
+                            arrowprops={"arrowstyle": "->", "color": "black"})
+        ax.set_title(name)
+    axes[0][-1].legend(fontsize=6, loc="best")
+    return fig
