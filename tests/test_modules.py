@@ -397,3 +397,20 @@ def test_fixed_z_clones_stack_and_run_in_one_vmapped_call():
     grads = [p.grad for p in params.values(True, True) if isinstance(p, torch.nn.Parameter)]
     assert grads and all(g is not None for g in grads)
     assert all(g[1].abs().sum() > 0 and g[0].abs().sum() == 0 and g[2].abs().sum() == 0 for g in grads)
+
+
+def test_fixed_z_clones_drive_a_population_actor():
+    from torchrl_htse.collectors import make_population_actor
+
+    actor = ZConditionedActor(OBS_DIM, 2, return_log_prob=True)
+    zs = torch.randn(3, Z_DIM)
+    agents = [actor.clone_with_fixed_z(z) for z in zs]
+    population = make_population_actor([agent.module[0] for agent in agents], agents[0].spec["action"])
+    observation = torch.randn(3, 4, OBS_DIM)
+    out = _deterministic(population, TensorDict(observation=observation, batch_size=[3, 4]))
+    for i, agent in enumerate(agents):
+        ref = _deterministic(agent, TensorDict(observation=observation[i], batch_size=[4]))
+        torch.testing.assert_close(out["action"][i], ref["action"])
+    with set_exploration_type(ExplorationType.RANDOM):
+        sampled = population(TensorDict(observation=observation, batch_size=[3, 4]))
+    assert sampled[_keys.ACTION_LOG_PROB].shape == (3, 4)
