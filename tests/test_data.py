@@ -1,0 +1,197 @@
+"""Trajectory windows, the trajectory dataset (replay buffer, memmap persistence) and novelty."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from tensordict import TensorDict
+
+from torchrl_htse import _keys
+from torchrl_htse.data import TrajectoryDataset, trajectory_novelty, trajectory_windows
+from torchrl_htse.envs import PointEnv, waypoint_rollout
+from torchrl_htse.modules import TrajectoryVAE, ZConditionedActor
+from torchrl_htse.objectives import TrajectoryEmbeddingLoss, trajectory_distance
+
+
+@pytest.fixture(autouse=True)
+def _seed():
+    torch.manual_seed(0)
+
+
+def _rollout(done_steps: dict[int, list[int]], rows: int = 2, length: int = 20) -> TensorDict:
+    done = torch.zeros(rows, length, 1, dtype=torch.bool)
+    for row, steps in done_steps.items():
+        done[row, steps] = True
+    step = torch.arange(float(rows * length)).reshape(rows, length, 1)
+    return TensorDict(
+        {
+            _keys.OBSERVATION: step.expand(rows, length, 6).clone(),
+            _keys.POSITION: step.expand(rows, length, 2).clone(),
+            _keys.ACTION: torch.zeros(rows, length, 2),
+            ("next", "done"): done,
+            ("next", "reward"): torch.zeros(rows, length, 1),
+        },
+        batch_size=[rows, length],
+    )
+
+
+@pytest.fixture(scope="module")
+def point_rollout():
+    """Four POINT episodes of 200 steps (random actions) and two scripted ones that reach the goal early."""
+    env = PointEnv(4, seed=0)
+    random = env.rollout(200, break_when_any_done=False)
+    scripted_env = PointEnv(2, seed=1)
+    scripted = waypoint_rollout(scripted_env, torch.tensor([[-0.5, 0.7], [0.5, 0.7], [0.7, 0.0]]), 200)
+    return random, scripted
+
+
+# --------------------------------------------------------------------------- windows
+
+
+def test_windows_stay_inside_episodes():
+    rollout = _rollout({0: [6, 13]}, length=20)  # row 0: episodes 0-6, 7-13, 14-19; row 1: 0-19
+    windows = trajectory_windows(rollout, window=5)
+    starts = windows[_keys.OBSERVATION][:, 0, 0].tolist()
+    # row 0: 0 (0-5), 7 (7-12), 14 (14-19); row 1 (offset 20): 20, 25, 30 (30-35); 35 would need 35-40
+    assert starts == [0.0, 7.0, 14.0, 20.0, 25.0, 30.0]
+    assert windows.batch_size == (6, 6)
+    # consecutive steps, nothing else kept than the non-"next" entries
+    assert (windows[_keys.OBSERVATION][..., 0].diff(dim=1) == 1).all()
+    assert set(windows.keys()) == {_keys.OBSERVATION, _keys.POSITION, _keys.ACTION}
+
+
+def test_windows_stride_keys_and_leading_dimensions():
+    rollout = _rollout({}, rows=6, length=10).reshape(2, 3, 10)
+    windows = trajectory_windows(rollout, window=4, stride=1, keys=[_keys.POSITION])
+    assert windows.batch_size == (6 * 6, 5)
+    assert list(windows.keys()) == [_keys.POSITION]
+    torch.testing.assert_close(windows[_keys.POSITION][7], rollout.reshape(6, 10)[_keys.POSITION][1, 1:6])
+
+
+def test_windows_none_when_episodes_are_too_short():
+    rollout = _rollout({0: [2, 5, 8], 1: [3, 7]}, length=10)
+    windows = trajectory_windows(rollout, window=4)
+    assert windows.batch_size == (0, 5)
+    assert trajectory_windows(_rollout({}, length=3), window=4).batch_size == (0, 5)
+
+
+def test_windows_bad_input():
+    rollout = _rollout({})
+    with pytest.raises(ValueError, match="window"):
+        trajectory_windows(rollout, window=0)
+    with pytest.raises(ValueError, match="stride"):
+        trajectory_windows(rollout, window=3, stride=0)
+    with pytest.raises(ValueError, match="done_key"):
+        trajectory_windows(rollout.exclude(("next", "done")), window=3)
+    with pytest.raises(ValueError, match="done_key"):
+        trajectory_windows(rollout, window=3, done_key=_keys.ACTION)
+    with pytest.raises(ValueError, match="time dimension"):
+        trajectory_windows(TensorDict({("next", "done"): torch.zeros(1, dtype=torch.bool)}, []), window=3)
+
+
+def test_windows_of_point_episodes(point_rollout):
+    random, scripted = point_rollout
+    windows = trajectory_windows(random, window=50)
+    assert windows.batch_size == (4 * 3, 51)  # starts 0, 50, 100 of each 200-step episode
+    # Episodes that end at the goal, and random ones with a reset inside the rollout.
+    for rollout in (scripted, random.reshape(-1)[None, 100:500]):
+        windows = trajectory_windows(rollout, window=20, stride=5)
+        assert windows.shape[0] > 0
+        # Every window is a contiguous piece of one episode: no reset jump (a step moves at most
+        # max_speed * dt = 0.05 per axis).
+        steps = windows[_keys.POSITION].diff(dim=1).norm(dim=-1)
+        assert steps.max() < 0.1
+
+
+# --------------------------------------------------------------------------- dataset
+
+
+def test_dataset_extend_sample_and_positions(point_rollout):
+    random, scripted = point_rollout
+    dataset = TrajectoryDataset(window=50, capacity=100, batch_size=5)
+    assert dataset.extend(random) == 12
+    assert len(dataset) == 12
+    batch = dataset.sample()
+    assert batch.batch_size == (5, 51)
+    assert set(batch.keys()) == {_keys.OBSERVATION, _keys.POSITION, _keys.ACTION}
+    assert dataset.sample(7).batch_size == (7, 51)
+    assert dataset.positions().shape == (12, 51, 2)
+    torch.testing.assert_close(dataset.positions()[1], random[_keys.POSITION][0, 50:101])
+    assert dataset.extend(scripted) == 0  # the scripted episodes reach the goal in fewer than 51 steps
+
+
+def test_dataset_capacity_overwrites_the_oldest():
+    dataset = TrajectoryDataset(window=4, capacity=5)
+    dataset.extend(_rollout({}, rows=2, length=10))  # 2 windows per row
+    dataset.extend(_rollout({}, rows=2, length=10))
+    assert len(dataset) == 5
+    assert dataset.windows().batch_size == (5, 5)
+
+
+def test_dataset_batch_feeds_the_embedding_loss(point_rollout):
+    random, _ = point_rollout
+    dataset = TrajectoryDataset(window=50, capacity=100, batch_size=8)
+    dataset.extend(random)
+    loss = TrajectoryEmbeddingLoss(TrajectoryVAE.from_dims(6, hidden_size=8), ZConditionedActor(6, 2))
+    out = loss(dataset.sample())
+    assert all(torch.isfinite(out[key]) for key in out.keys())
+
+
+def test_dataset_survives_a_restart(tmp_path):
+    dataset = TrajectoryDataset(window=4, capacity=50, path=tmp_path / "data")
+    dataset.extend(_rollout({0: [9]}, rows=2, length=20))
+    dataset.save()
+    stored = dataset.windows().clone()
+    del dataset
+    reopened = TrajectoryDataset(window=4, capacity=50, path=tmp_path / "data")
+    assert len(reopened) == len(stored)
+    torch.testing.assert_close(reopened.windows()[_keys.OBSERVATION], stored[_keys.OBSERVATION])
+    # ... and keeps growing from there
+    reopened.extend(_rollout({}, rows=1, length=10))
+    assert len(reopened) == len(stored) + 2
+    assert TrajectoryDataset(window=4, capacity=50, path=tmp_path / "elsewhere").__len__() == 0
+
+
+def test_dataset_bad_input():
+    dataset = TrajectoryDataset(window=4, capacity=10)
+    with pytest.raises(ValueError, match="empty"):
+        dataset.sample()
+    with pytest.raises(ValueError, match="lacks the entries"):
+        dataset.extend(_rollout({}).exclude(_keys.POSITION))
+    with pytest.raises(ValueError, match="path"):
+        dataset.save()
+    with pytest.raises(ValueError, match="capacity"):
+        TrajectoryDataset(window=4, capacity=0)
+    with pytest.raises(ValueError, match="window"):
+        TrajectoryDataset(window=-1)
+
+
+# --------------------------------------------------------------------------- novelty
+
+
+def test_novelty_hand_computed():
+    reference = torch.stack([torch.zeros(3, 2), torch.tensor([[3.0, 0.0]] * 3)])  # two constant trajectories
+    new = torch.tensor([[[0.0, 4.0]] * 3])  # 3 steps at (0, 4): distance 4 and 5 per step
+    assert trajectory_novelty(new, reference, k=1).item() == pytest.approx(12.0)
+    assert trajectory_novelty(new, reference, k=2).item() == pytest.approx((12.0 + 15.0) / 2)
+    assert trajectory_novelty(new, reference, k=10).item() == pytest.approx(13.5)  # k > M: all references
+
+
+def test_novelty_chunked_matches_and_stored_trajectories_are_not_novel():
+    reference, new = torch.randn(50, 11, 2), torch.randn(7, 11, 2)
+    full = trajectory_novelty(new, reference, k=5, chunk_size=4096)
+    torch.testing.assert_close(trajectory_novelty(new, reference, k=5, chunk_size=3), full)
+    expected = trajectory_distance(new, reference, pairwise=True).topk(5, largest=False).values.mean(1)
+    torch.testing.assert_close(full, expected)
+    assert (trajectory_novelty(reference[:4], reference, k=1) == 0).all()
+
+
+def test_novelty_bad_input():
+    with pytest.raises(ValueError, match="reference"):
+        trajectory_novelty(torch.zeros(2, 3, 2), torch.zeros(0, 3, 2))
+    with pytest.raises(ValueError, match="positions"):
+        trajectory_novelty(torch.zeros(3, 2), torch.zeros(4, 3, 2))
+    with pytest.raises(ValueError, match="T=4"):
+        trajectory_novelty(torch.zeros(2, 4, 2), torch.zeros(4, 3, 2))
+    with pytest.raises(ValueError, match="k"):
+        trajectory_novelty(torch.zeros(2, 3, 2), torch.zeros(4, 3, 2), k=0)
