@@ -344,7 +344,7 @@ class PopulationCollector(BaseCollector):
         num_steps: int | None = None,
         *,
         seed: int | None = None,
-        break_when_any_done: bool = False,
+        one_episode: bool = True,
     ) -> TensorDictBase:
         """Rolls every agent out with its deterministic (mean) action and returns the trajectories.
 
@@ -354,17 +354,36 @@ class PopulationCollector(BaseCollector):
         trajectories.
 
         Args:
-            num_steps: steps per rollout; defaults to the environment's ``max_steps`` attribute.
+            num_steps: the most steps per rollout; defaults to the environment's ``max_steps``.
 
         Keyword Args:
             seed: seeds the evaluation environment before its reset.
-            break_when_any_done: stop when any environment is done (TorchRL's rollout flag).
+            one_episode: if ``True`` (default), every environment plays one episode: the rollout
+                stops once all are done (or after ``num_steps``), and an environment that finished
+                earlier repeats its last transition, marked invalid in ``("collector", "mask")``.
+                If ``False``, exactly ``num_steps`` steps, with automatic resets.
 
         Returns:
-            A tensordict of shape ``[N, E', num_steps]`` with an ``"agent"`` entry.
+            A tensordict of shape ``[N, E', T]`` (``T <= num_steps``) with an ``"agent"`` entry and a
+            ``("collector", "mask")`` entry that is ``True`` on the steps of the first episode.
 
         Raises:
             ValueError: if ``num_steps`` is missing (and the env has no ``max_steps``) or not positive.
+
+        Examples:
+            >>> from torch import nn
+            >>> from tensordict.nn import NormalParamExtractor, TensorDictModule
+            >>> from torchrl_htse.collectors import PopulationCollector, make_population_actor
+            >>> from torchrl_htse.envs import PointEnv
+            >>> net = lambda: TensorDictModule(nn.Sequential(nn.Linear(6, 4), NormalParamExtractor()),
+            ...                                ["observation"], ["loc", "scale"])
+            >>> actor = make_population_actor([net(), net()], PointEnv(1).action_spec_unbatched)
+            >>> collector = PopulationCollector(PointEnv((2, 8)), actor, frames_per_batch=16,
+            ...                                 eval_env=PointEnv((2, 1)))
+            >>> trajectories = collector.evaluate(seed=0)  # one 200-step episode per agent
+            >>> trajectories["next", "position"].shape, trajectories["collector", "mask"].shape
+            (torch.Size([2, 1, 200, 2]), torch.Size([2, 1, 200]))
+            >>> collector.shutdown()
         """
         env = self.eval_env
         if num_steps is None:
@@ -377,10 +396,15 @@ class PopulationCollector(BaseCollector):
         if seed is not None:
             env.set_seed(seed)
         with set_exploration_type(ExplorationType.DETERMINISTIC):
-            rollout = env.rollout(
-                num_steps, self.policy, break_when_any_done=break_when_any_done, auto_reset=True
-            )
-        return self._to_population_layout(rollout, workers=False)
+            rollout = env.rollout(num_steps, self.policy, break_when_all_done=one_episode, auto_reset=True)
+        out = self._to_population_layout(rollout, workers=False)
+        done = out.get(("next", "done")).reshape(out.batch_size)
+        if one_episode:  # valid up to and including the first done
+            mask = (done.long().cumsum(-1) - done.long()) == 0
+        else:
+            mask = torch.ones_like(done)
+        out.set(_MASK, mask)
+        return out
 
 
 def _find_population(policy: nn.Module) -> PopulationModule:

@@ -1,0 +1,293 @@
+"""PopulationPPO, PopulationAdam and per-agent clipping: equivalence to N learners, independence."""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+
+import pytest
+import torch
+from tensordict import TensorDict
+from tensordict.nn import NormalParamExtractor, TensorDictModule
+from torch import nn
+from torchrl.envs import RewardSum, TransformedEnv
+from torchrl.modules import ProbabilisticActor, TanhNormal, ValueOperator
+from torchrl.objectives import ClipPPOLoss
+from torchrl.objectives.value import GAE
+
+from torchrl_htse.collectors import PopulationCollector, PopulationModule, make_population_actor
+from torchrl_htse.envs import POINT_LAYOUT, NavigationEnv, PointEnv
+from torchrl_htse.population import PopulationAdam, PopulationPPO, clip_grad_norm_per_agent, episode_returns
+
+N, E, T = 3, 4, 32
+
+
+def make_net() -> TensorDictModule:
+    mlp = nn.Sequential(nn.Linear(6, 16), nn.Tanh(), nn.Linear(16, 4), NormalParamExtractor())
+    return TensorDictModule(mlp, ["observation"], ["loc", "scale"])
+
+
+def make_critic() -> ValueOperator:
+    return ValueOperator(nn.Sequential(nn.Linear(6, 16), nn.Tanh(), nn.Linear(16, 1)), ["observation"])
+
+
+def make_agents(num_agents: int = N, seed: int = 0):
+    torch.manual_seed(seed)
+    nets = [make_net() for _ in range(num_agents)]
+    critics = [make_critic() for _ in range(num_agents)]
+    actor = make_population_actor(nets, PointEnv(1).action_spec_unbatched)
+    return actor, PopulationModule(critics), nets, critics
+
+
+@pytest.fixture(scope="module")
+def batch() -> TensorDict:
+    """One collected POINT batch [N, E, T] (random initial policies)."""
+    actor, _, _, _ = make_agents(seed=11)
+    torch.manual_seed(0)
+    collector = PopulationCollector(
+        PointEnv((N, E), seed=0), actor, frames_per_batch=N * E * T, total_frames=N * E * T,
+        eval_env=PointEnv((N, 1)),
+    )  # fmt: skip
+    data = next(iter(collector))
+    collector.shutdown()
+    data.names = None
+    return data.exclude("loc", "scale")
+
+
+def single_actor(net: TensorDictModule) -> ProbabilisticActor:
+    spec = PointEnv(1).action_spec_unbatched
+    return ProbabilisticActor(
+        net, ["loc", "scale"], spec=spec, distribution_class=TanhNormal,
+        distribution_kwargs={"low": spec.space.low, "high": spec.space.high}, return_log_prob=True,
+    )  # fmt: skip
+
+
+# --- optimiser pieces ----------------------------------------------------------------------------
+def test_population_adam_matches_one_adam_per_agent_and_resets_one_agent():
+    torch.manual_seed(0)
+    stacked = nn.Parameter(torch.randn(N, 5, 2))
+    singles = [nn.Parameter(stacked.data[i].clone()) for i in range(N)]
+    opt = PopulationAdam([stacked], N, lr=0.05)
+    adams = [torch.optim.Adam([p], lr=0.05) for p in singles]
+    grads = torch.randn(8, N, 5, 2)
+    for k, g in enumerate(grads):
+        if k == 4:  # agent 1 is mutated: fresh optimiser state for it only
+            opt.reset_agent(1)
+            adams[1] = torch.optim.Adam([singles[1]], lr=0.05)
+        stacked.grad = g.clone()
+        opt.step()
+        for i in range(N):
+            singles[i].grad = g[i].clone()
+            adams[i].step()
+    for i in range(N):
+        torch.testing.assert_close(stacked.data[i], singles[i].data)
+    assert opt.agent_steps(stacked).tolist() == [8, 4, 8]
+
+
+def test_population_adam_rejects_unstacked_parameters():
+    with pytest.raises(ValueError, match="leading agent dimension"):
+        PopulationAdam([nn.Parameter(torch.zeros(N + 1, 2))], N)
+    with pytest.raises(ValueError, match="agent"):
+        PopulationAdam([nn.Parameter(torch.zeros(N, 2))], N).reset_agent(N)
+
+
+def test_clip_grad_norm_per_agent_matches_torch_per_agent():
+    torch.manual_seed(0)
+    params = [torch.randn(N, 4, 3, requires_grad=True), torch.randn(N, 3, requires_grad=True)]
+    for p in params:
+        p.grad = torch.randn_like(p) * torch.tensor([0.01, 1.0, 10.0]).view(N, *([1] * (p.dim() - 1)))
+    expected = []
+    for i in range(N):
+        slices = [p.grad[i].clone().requires_grad_() for p in params]
+        copies = [torch.zeros_like(s, requires_grad=True) for s in slices]
+        for c, s in zip(copies, slices):
+            c.grad = s.detach().clone()
+        torch.nn.utils.clip_grad_norm_(copies, 0.5)
+        expected.append([c.grad for c in copies])
+    norms = clip_grad_norm_per_agent(params, 0.5, N)
+    assert norms.shape == (N,) and norms[0] < 0.5 < norms[2]
+    for i in range(N):
+        for p, ref in zip(params, expected[i]):
+            torch.testing.assert_close(p.grad[i], ref)
+
+
+# --- the update ----------------------------------------------------------------------------------
+def reference_update(batch, nets, critics, *, seed, num_epochs, minibatch_size, lr, max_grad_norm):
+    """N separate TorchRL PPO learners (one ClipPPOLoss + GAE + Adam each), same permutations."""
+    losses, optims, flats = [], [], []
+    for i in range(N):
+        actor = single_actor(nets[i])
+        loss = ClipPPOLoss(
+            actor, critics[i], clip_epsilon=0.2, entropy_bonus=False, critic_coeff=0.5,
+            loss_critic_type="l2", normalize_advantage=True,
+        )  # fmt: skip
+        data = batch[i].clone()
+        with torch.no_grad():
+            GAE(gamma=0.99, lmbda=0.95, value_network=critics[i], average_gae=False)(data)
+        losses.append(loss)
+        optims.append(torch.optim.Adam(loss.parameters(), lr=lr))
+        flats.append(data.reshape(-1))
+    generator = torch.Generator().manual_seed(seed)
+    num = flats[0].batch_size[0]
+    for _ in range(num_epochs):
+        perm = torch.randperm(num, generator=generator)
+        for idx in perm.split(minibatch_size):
+            for i in range(N):
+                out = losses[i](flats[i][idx])
+                total = out["loss_objective"] + out["loss_critic"]
+                optims[i].zero_grad()
+                total.backward()
+                torch.nn.utils.clip_grad_norm_(list(losses[i].parameters()), max_grad_norm)
+                optims[i].step()
+
+
+def test_vectorised_update_equals_n_separate_clip_ppo_learners(batch):
+    actor, critic, nets, critics = make_agents(seed=1)
+    ref_nets, ref_critics = copy.deepcopy(nets), copy.deepcopy(critics)
+    initial = actor.module[0].params.data.clone()
+    kwargs = {"num_epochs": 2, "minibatch_size": 32, "lr": 1e-3, "max_grad_norm": 0.5}
+    ppo = PopulationPPO(actor, critic, generator=torch.Generator().manual_seed(4), **kwargs)
+    ppo.update(batch.clone())
+    reference_update(batch, ref_nets, ref_critics, seed=4, **kwargs)
+    assert (actor.module[0].params.data != initial).any()  # the update did something
+    for i in range(N):
+        actor_i = actor.module[0].get_agent(i)
+        critic_i = critic.get_agent(i)
+        torch.testing.assert_close(actor_i, TensorDict.from_module(ref_nets[i]).data, rtol=1e-4, atol=1e-5)
+        torch.testing.assert_close(
+            critic_i, TensorDict.from_module(ref_critics[i]).data, rtol=1e-4, atol=1e-5
+        )
+
+
+def test_changing_one_agents_data_changes_only_that_agent(batch):
+    def train(data):
+        actor, critic, _, _ = make_agents(seed=2)
+        ppo = PopulationPPO(
+            actor, critic, num_epochs=2, minibatch_size=32, generator=torch.Generator().manual_seed(0)
+        )
+        ppo.update(data)
+        return actor.module[0].params.data.clone(), critic.params.data.clone()
+
+    base = batch.clone()
+    changed = batch.clone()
+    changed["next", "reward"][1] = changed["next", "reward"][1] * -3.0 + 1.0
+    (actor_a, critic_a), (actor_b, critic_b) = train(base), train(changed)
+    for i in (0, 2):
+        assert (actor_a[i] == actor_b[i]).all() and (critic_a[i] == critic_b[i]).all()
+    assert (actor_a[1] != actor_b[1]).any() and (critic_a[1] != critic_b[1]).any()
+
+
+def test_one_update_lowers_the_loss_on_a_fixed_batch(batch):
+    actor, critic, _, _ = make_agents(seed=3)
+    ppo = PopulationPPO(actor, critic, num_epochs=4, minibatch_size=64, lr=1e-3)
+    data = batch.clone()
+    with torch.no_grad():
+        ppo.advantage_module(data)
+
+    def loss_per_agent():
+        with torch.no_grad():
+            out = ppo.loss_module(data.reshape(N, -1))
+        return (out["loss_objective"] + out["loss_critic"]).reshape(N, -1).mean(-1)
+
+    before = loss_per_agent()
+    ppo.update(data)
+    after = loss_per_agent()
+    assert (after < before).all(), (before, after)
+
+
+def test_statistics_are_per_agent_and_finite(batch):
+    actor, critic, _, _ = make_agents(seed=4)
+    ppo = PopulationPPO(actor, critic, num_epochs=1, minibatch_size=64, entropy_coeff=0.01)
+    stats = ppo.update(batch.clone())
+    assert stats.batch_size == (N,)
+    expected = {
+        "return", "reward", "loss_objective", "loss_critic", "loss_entropy", "grad_norm",
+        "kl", "clip_fraction", "entropy", "explained_variance",
+    }  # fmt: skip
+    assert set(stats.keys()) == expected
+    for key in expected - {"return"}:
+        assert torch.isfinite(stats[key]).all(), key
+    assert (stats["kl"] >= 0).all() and ((stats["clip_fraction"] >= 0) & (stats["clip_fraction"] <= 1)).all()
+    torch.testing.assert_close(stats["reward"], batch["next", "reward"].reshape(N, -1).mean(-1))
+    assert ppo.num_updates == 1
+
+
+def test_reset_agent_resets_its_critic_and_optimiser_state_only(batch):
+    actor, critic, _, _ = make_agents(seed=5)
+    ppo = PopulationPPO(actor, critic, num_epochs=1, minibatch_size=64)
+    ppo.update(batch.clone())
+    actor_before, critic_before = actor.module[0].params.data.clone(), critic.params.data.clone()
+    new_actor = make_net()
+    ppo.reset_agent(1, actor=new_actor)
+    for p in ppo.optimizer.state:
+        assert ppo.optimizer.agent_steps(p)[1] == 0 and (ppo.optimizer.agent_steps(p)[[0, 2]] > 0).all()
+        assert (ppo.optimizer.state[p]["exp_avg"][1] == 0).all()
+    torch.testing.assert_close(actor.module[0].get_agent(1), TensorDict.from_module(new_actor).data)
+    assert (critic.params.data[1] != critic_before[1]).any()
+    for i in (0, 2):
+        assert (actor.module[0].params.data[i] == actor_before[i]).all()
+        assert (critic.params.data[i] == critic_before[i]).all()
+
+
+def test_bad_input_fails_early(batch):
+    actor, critic, _, _ = make_agents()
+    ppo = PopulationPPO(actor, critic)
+    with pytest.raises(ValueError, match=r"N = 3"):
+        ppo.update(batch[:2].clone())
+    with pytest.raises(ValueError, match="action_log_prob"):
+        ppo.update(batch.exclude("action_log_prob"))
+    with pytest.raises(ValueError, match="critic"):
+        PopulationPPO(actor, PopulationModule([make_critic() for _ in range(N + 1)]))
+    with pytest.raises(ValueError, match="minibatch_size"):
+        PopulationPPO(actor, critic, minibatch_size=0)
+    with pytest.raises(ValueError, match="actor"):
+        PopulationPPO(make_net(), critic)
+
+
+def test_episode_returns_use_reward_sum_when_present():
+    env = TransformedEnv(PointEnv((2, 3), seed=0), RewardSum())
+    rollout = env.rollout(250, break_when_any_done=False)  # one full 200-step episode per env
+    returns = episode_returns(rollout)
+    ref = rollout["next", "reward"][..., :200, :].sum(dim=(-2, -1)).mean(-1)
+    torch.testing.assert_close(returns, ref)
+    # without RewardSum only the (incomplete) first episode exists: no finished whole episode
+    assert torch.isnan(episode_returns(rollout.exclude(("next", "episode_reward")))).all()
+
+
+# --- learning ------------------------------------------------------------------------------------
+def open_point_env(num_envs, seed=0) -> TransformedEnv:
+    """POINT without its wall and with 100-step episodes: a task PPO solves in a small budget."""
+    layout = dataclasses.replace(POINT_LAYOUT, name="point_open", walls=(), max_steps=100)
+    torch.set_num_threads(1)
+    return TransformedEnv(NavigationEnv(layout, num_envs, seed=seed), RewardSum())
+
+
+@pytest.mark.slow
+def test_population_learns_open_point():
+    """Every agent learns to reach the goal of wall-less POINT within 25 iterations (~160k frames)."""
+    num_agents, envs, steps = 4, 16, 100
+    torch.manual_seed(0)
+    actor, critic, _, _ = make_agents(num_agents, seed=0)
+    ppo = PopulationPPO(actor, critic, num_epochs=10, minibatch_size=128, lr=1e-3)
+    collector = PopulationCollector(
+        open_point_env((num_agents, envs)), actor, frames_per_batch=num_agents * envs * steps,
+        total_frames=num_agents * envs * steps * 25, eval_env=open_point_env((num_agents, 1), seed=1),
+    )  # fmt: skip
+
+    def evaluate():
+        rollout = collector.evaluate(seed=0)
+        mask = rollout["collector", "mask"]
+        returns = (rollout["next", "reward"].squeeze(-1) * mask).sum(-1).squeeze(-1)
+        reached = (rollout["next", "terminated"].squeeze(-1) & mask).any(-1).squeeze(-1)
+        return returns, reached
+
+    first_returns, _ = evaluate()
+    history = []
+    for data in collector:
+        history.append(ppo.update(data)["return"])
+        collector.update_policy_weights_()
+    returns, reached = evaluate()
+    collector.shutdown()
+    assert reached.all(), returns
+    assert (returns > 0.5 * first_returns).all(), (first_returns, returns)  # rewards are negative
+    assert (history[-1] > 0.5 * history[0]).all(), (history[0], history[-1])
