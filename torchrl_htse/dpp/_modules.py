@@ -223,6 +223,10 @@ class DPPSubsample(Transform):
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         """Returns the ``k`` chosen entries of ``tensordict``, ``[..., N] -> [..., k]``, in pick order."""
+        return self._call(tensordict)
+
+    def _call(self, tensordict: TensorDictBase) -> TensorDictBase:
+        # Reached by forward (replay-buffer sampling) and by the inverse pass of invert=True (writing).
         result = _select_candidates(
             type(self).__name__, tensordict, self.in_keys, self.k, self.theta, self.quality_scale, self.eps
         )
@@ -230,14 +234,17 @@ class DPPSubsample(Transform):
             return tensordict[result.index]
         return tensordict.gather(dim=-1, index=result.index)
 
-    def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
-        raise RuntimeError(
+    def _env_error(self) -> RuntimeError:
+        return RuntimeError(
             f"{type(self).__name__} changes the batch size: use it on replay-buffer samples or plain "
             "tensordicts, not inside an environment"
         )
 
+    def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
+        raise self._env_error()
+
     def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
-        return self._call(tensordict_reset)
+        raise self._env_error()
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}(k={self.k}, theta={self.theta}, in_keys={self.in_keys})"

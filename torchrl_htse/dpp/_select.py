@@ -108,8 +108,9 @@ def select(
 
     batch_shape, d = quality.shape[:-1], embedding.shape[-1]
     batch = math.prod(batch_shape)
-    r = scale_quality(quality.to(dtype), quality_scale).reshape(batch, n)
-    unit = normalize_embedding(embedding.to(dtype)).reshape(batch, n, d)
+    # The selection is discrete: nothing here is differentiated.
+    r = scale_quality(quality.detach().to(dtype), quality_scale).reshape(batch, n)
+    unit = normalize_embedding(embedding.detach().to(dtype)).reshape(batch, n, d)
     arange = torch.arange(batch, device=unit.device)
 
     def rows(j: torch.Tensor) -> torch.Tensor:  # S_j. = <z_j, z_.>, [B, N]

@@ -1,0 +1,564 @@
+"""DPP selection: greedy MAP against brute force and exact MAP, the kernel of Eq. (6)-(8), select()."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from torchrl_htse.dpp import (
+    greedy_map,
+    quality_diversity_kernel,
+    quality_diversity_log_det,
+    scale_quality,
+    select,
+    theta_to_beta,
+)
+from torchrl_htse.dpp._reference import exact_map, naive_greedy_map
+
+F64 = torch.float64
+
+
+def random_kernel(n: int, rank: int | None = None, *, seed: int, dtype: torch.dtype = F64) -> torch.Tensor:
+    """A random PSD kernel of the given rank, with diagonal entries spread over two decades."""
+    g = torch.Generator().manual_seed(seed)
+    factor = torch.randn(n, n if rank is None else rank, generator=g, dtype=F64)
+    factor = factor * torch.exp(torch.randn(n, 1, generator=g, dtype=F64))
+    kernel = factor @ factor.T
+    return ((kernel + kernel.T) / 2).to(dtype)
+
+
+def random_set(n: int, d: int, *, seed: int, dtype: torch.dtype = F64) -> tuple[torch.Tensor, torch.Tensor]:
+    g = torch.Generator().manual_seed(seed)
+    return torch.randn(n, generator=g, dtype=dtype), torch.randn(n, d, generator=g, dtype=dtype)
+
+
+def sub_log_det(kernel: torch.Tensor, index: torch.Tensor | list[int]) -> float:
+    index = torch.as_tensor(index)
+    return torch.logdet(kernel[index][:, index]).item()
+
+
+# --------------------------------------------------------------------------------------------------
+# greedy_map
+
+
+@pytest.mark.parametrize(
+    ("n", "rank"),
+    [(1, 1), (2, 2), (3, 1), (5, 5), (8, 3), (12, 12), (20, 6), (30, 30), (40, 9)],
+)
+def test_greedy_map_equals_naive_greedy(n: int, rank: int) -> None:
+    for seed in range(8):
+        kernel = random_kernel(n, rank, seed=seed)
+        for k in {1, max(1, n // 2), n}:
+            expected, expected_log_det = naive_greedy_map(kernel, k)
+            index, log_det = greedy_map(kernel, k, return_log_det=True)
+            assert index.tolist() == expected, (n, rank, seed, k)
+            assert log_det.item() == pytest.approx(expected_log_det, rel=1e-8, abs=1e-8)
+
+
+def test_greedy_map_float32_equals_naive_greedy_on_well_conditioned_kernels() -> None:
+    for seed in range(10):
+        kernel = random_kernel(25, seed=seed, dtype=torch.float32)
+        index, log_det = greedy_map(kernel, 8, return_log_det=True)
+        assert index.dtype == torch.long
+        assert log_det.dtype == torch.float32
+        assert index.tolist() == naive_greedy_map(kernel.double(), 8)[0]
+        assert log_det.item() == pytest.approx(sub_log_det(kernel.double(), index), rel=1e-4)
+
+
+def test_log_det_is_the_log_det_of_the_picked_submatrix() -> None:
+    kernel = random_kernel(30, seed=3)
+    index, log_det = greedy_map(kernel, 12, return_log_det=True)
+    assert log_det.item() == pytest.approx(sub_log_det(kernel, index), rel=1e-10)
+
+
+def test_first_pick_is_the_largest_diagonal_entry_and_ties_go_to_the_lowest_index() -> None:
+    kernel = torch.diag(torch.tensor([1.0, 4.0, 2.0, 4.0], dtype=F64))
+    assert greedy_map(kernel, 4).tolist() == [1, 3, 2, 0]
+
+
+def test_rank_deficient_kernel_stops_at_its_rank() -> None:
+    for rank in (1, 3, 7):
+        kernel = random_kernel(15, rank, seed=rank)
+        index, log_det = greedy_map(kernel, 10, return_log_det=True)
+        assert index.shape == (rank,)
+        assert len(set(index.tolist())) == rank
+        assert math.isfinite(log_det.item())
+
+
+def test_eps_stops_when_the_best_gain_is_not_above_it() -> None:
+    kernel = random_kernel(12, seed=5)
+    full, _ = naive_greedy_map(kernel, 12)
+    gains = [math.exp(naive_greedy_map(kernel, t + 1)[1] - naive_greedy_map(kernel, t)[1]) for t in range(12)]
+    eps = (gains[5] + gains[6]) / 2  # greedy gains decrease: the 7th is the first below eps
+    assert gains[6] < eps < gains[5]
+    assert greedy_map(kernel, 12, eps=eps).tolist() == full[:6]
+
+
+def test_zero_kernel_gives_no_picks() -> None:
+    assert greedy_map(torch.zeros(4, 4), 2).shape == (0,)
+    _, log_det = greedy_map(torch.zeros(4, 4), 2, return_log_det=True)
+    assert log_det.item() == 0.0
+
+
+def test_batched_kernels_equal_one_by_one_and_pad_with_minus_one() -> None:
+    kernels = torch.stack([random_kernel(10, rank, seed=rank) for rank in (10, 2, 6, 10, 1, 4)]).reshape(
+        2, 3, 10, 10
+    )
+    index, log_det = greedy_map(kernels, 7, return_log_det=True)
+    assert index.shape == (2, 3, 7)
+    assert log_det.shape == (2, 3)
+    for b in range(2):
+        for c in range(3):
+            single, single_log_det = greedy_map(kernels[b, c], 7, return_log_det=True)
+            m = single.numel()
+            assert index[b, c, :m].tolist() == single.tolist()
+            assert (index[b, c, m:] == -1).all()
+            assert log_det[b, c].item() == pytest.approx(single_log_det.item(), rel=1e-10)
+    assert (index >= 0).sum(-1).tolist() == [[7, 2, 6], [7, 1, 4]]
+
+
+def test_batch_pads_to_the_largest_count_not_to_k() -> None:
+    kernels = torch.stack([random_kernel(8, 2, seed=0), random_kernel(8, 3, seed=1)])
+    assert greedy_map(kernels, 6).shape == (2, 3)
+
+
+def test_empty_batch() -> None:
+    assert greedy_map(torch.zeros(0, 5, 5), 3).shape == (0, 0)
+
+
+def test_integer_kernel_is_computed_in_float32() -> None:
+    index, log_det = greedy_map(torch.eye(3, dtype=torch.long) * 2, 2, return_log_det=True)
+    assert index.tolist() == [0, 1]
+    assert log_det.dtype == torch.float32
+    assert log_det.item() == pytest.approx(2 * math.log(2))
+
+
+def test_greedy_map_does_not_modify_its_input_or_track_gradients() -> None:
+    kernel = random_kernel(6, seed=0).requires_grad_()
+    before = kernel.detach().clone()
+    _, log_det = greedy_map(kernel, 3, return_log_det=True)
+    assert torch.equal(kernel.detach(), before)
+    assert not log_det.requires_grad
+
+
+# --------------------------------------------------------------------------------------------------
+# greedy against the exact MAP
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_greedy_is_exact_for_one_pick_and_never_beats_the_exact_map(seed: int) -> None:
+    kernel = random_kernel(9, seed=seed)
+    assert greedy_map(kernel, 1).tolist() == exact_map(kernel, 1)[0]
+    for k in (2, 4, 6):
+        _, greedy_log_det = greedy_map(kernel, k, return_log_det=True)
+        _, best = exact_map(kernel, k)
+        assert greedy_log_det.item() <= best + 1e-9
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_greedy_finds_the_exact_map_on_near_orthogonal_items(seed: int) -> None:
+    # Near-orthogonal items: det(L_Y) ~ prod of the diagonal, whose maximiser greedy finds.
+    g = torch.Generator().manual_seed(seed)
+    n, d = 10, 12
+    embedding = torch.eye(n, d, dtype=F64) + 0.03 * torch.randn(n, d, generator=g, dtype=F64)
+    quality = torch.rand(n, generator=g, dtype=F64) + 0.5
+    kernel = quality[:, None] * (embedding @ embedding.T) * quality[None, :]
+    for k in (2, 3, 5):
+        assert sorted(greedy_map(kernel, k).tolist()) == exact_map(kernel, k)[0]
+
+
+def test_greedy_is_exact_on_a_diagonal_kernel() -> None:
+    kernel = torch.diag(torch.tensor([0.5, 3.0, 1.0, 2.5, 0.1], dtype=F64))
+    for k in range(1, 6):
+        assert sorted(greedy_map(kernel, k).tolist()) == exact_map(kernel, k)[0]
+
+
+# --------------------------------------------------------------------------------------------------
+# invariances (hypothesis draws seeds: continuous random data, so exact ties have probability 0)
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), n=st.integers(2, 25), data=st.data())
+def test_permuting_the_kernel_permutes_the_picks(seed: int, n: int, data: st.DataObject) -> None:
+    k = data.draw(st.integers(1, n))
+    rank = data.draw(st.integers(1, n))
+    kernel = random_kernel(n, rank, seed=seed)
+    perm = torch.randperm(n, generator=torch.Generator().manual_seed(seed + 1))
+    index, log_det = greedy_map(kernel, k, return_log_det=True)
+    index_p, log_det_p = greedy_map(kernel[perm][:, perm], k, return_log_det=True)
+    assert perm[index_p].tolist() == index.tolist()
+    assert log_det_p.item() == pytest.approx(log_det.item(), rel=1e-9, abs=1e-9)
+
+
+@settings(max_examples=30, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), scale=st.floats(1e-3, 1e3))
+def test_scaling_the_kernel_and_eps_together_keeps_the_picks(seed: int, scale: float) -> None:
+    kernel = random_kernel(12, 5, seed=seed)
+    assert greedy_map(scale * kernel, 8, eps=scale * 1e-10).tolist() == greedy_map(kernel, 8).tolist()
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    seed=st.integers(0, 2**31 - 1),
+    n=st.integers(2, 20),
+    d=st.integers(1, 10),
+    theta=st.floats(0.0, 0.95),
+    data=st.data(),
+)
+def test_permuting_the_candidates_permutes_the_selection(
+    seed: int, n: int, d: int, theta: float, data: st.DataObject
+) -> None:
+    k = data.draw(st.integers(1, n))
+    quality, embedding = random_set(n, d, seed=seed)
+    perm = torch.randperm(n, generator=torch.Generator().manual_seed(seed + 1))
+    out = select(quality, embedding, k, theta)
+    out_p = select(quality[perm], embedding[perm], k, theta)
+    assert perm[out_p.index].tolist() == out.index.tolist()
+    assert out_p.num_greedy == out.num_greedy
+    assert out_p.log_det.item() == pytest.approx(out.log_det.item(), rel=1e-9, abs=1e-9)
+
+
+@settings(max_examples=30, deadline=None)
+@given(
+    seed=st.integers(0, 2**31 - 1),
+    shift=st.floats(-1e4, 1e4),
+    gain=st.floats(1e-2, 1e3),
+    norms=st.floats(1e-3, 1e3),
+)
+def test_standardised_selection_ignores_reward_units_and_embedding_norms(
+    seed: int, shift: float, gain: float, norms: float
+) -> None:
+    quality, embedding = random_set(12, 4, seed=seed)
+    expected = select(quality, embedding, 6).index
+    assert torch.equal(select(gain * quality + shift, norms * embedding, 6).index, expected)
+
+
+# --------------------------------------------------------------------------------------------------
+# the kernel: Eq. (6)-(8)
+
+
+def test_theta_to_beta() -> None:
+    assert theta_to_beta(0.0) == 0.0
+    assert theta_to_beta(0.5) == 0.5
+    assert theta_to_beta(0.9) == pytest.approx(4.5)
+
+
+def test_kernel_is_diag_exp_beta_r_times_cosine_times_diag_exp_beta_r() -> None:
+    quality, embedding = random_set(7, 3, seed=0)
+    theta = 0.6
+    beta = theta / (2 * (1 - theta))
+    r = (quality - quality.mean()) / quality.std(correction=0)
+    unit = embedding / embedding.norm(dim=-1, keepdim=True)
+    expected = torch.diag(torch.exp(beta * r)) @ (unit @ unit.T) @ torch.diag(torch.exp(beta * r))
+    kernel = quality_diversity_kernel(quality, embedding, theta)
+    torch.testing.assert_close(kernel, expected)
+    assert kernel.dtype == F64
+    torch.testing.assert_close(kernel.diagonal(), torch.exp(2 * beta * r))
+    assert torch.linalg.eigvalsh(kernel).min() > -1e-12
+
+
+def test_kernel_at_theta_zero_is_the_cosine_similarity() -> None:
+    quality, embedding = random_set(6, 4, seed=1)
+    kernel = quality_diversity_kernel(quality, embedding, 0.0)
+    expected = torch.nn.functional.cosine_similarity(embedding[:, None], embedding[None, :], dim=-1)
+    torch.testing.assert_close(kernel, expected)
+
+
+def test_kernel_is_batched_and_float32_for_float32_input() -> None:
+    quality, embedding = random_set(5, 3, seed=2, dtype=torch.float32)
+    batch = quality_diversity_kernel(quality.expand(4, 5), embedding.expand(4, 5, 3))
+    assert batch.shape == (4, 5, 5)
+    assert batch.dtype == torch.float32
+    torch.testing.assert_close(batch[2], quality_diversity_kernel(quality, embedding))
+
+
+def test_zero_embedding_gives_a_zero_row_not_nan() -> None:
+    quality, embedding = random_set(5, 3, seed=3)
+    embedding[2] = 0.0
+    kernel = quality_diversity_kernel(quality, embedding)
+    assert torch.isfinite(kernel).all()
+    assert (kernel[2] == 0).all() and (kernel[:, 2] == 0).all()
+
+
+def test_raw_returns_of_minus_1e4_do_not_underflow() -> None:
+    quality = torch.tensor([-1.0e4, -1.2e4, -0.9e4, -1.1e4])
+    embedding = torch.eye(4)
+    kernel = quality_diversity_kernel(quality, embedding, 0.5)
+    assert (kernel.diagonal() > 0.1).all()
+    unscaled = quality_diversity_kernel(quality, embedding, 0.5, quality_scale="none")
+    assert (unscaled.diagonal() == 0).all()  # why the default scales within the set
+
+
+@pytest.mark.parametrize(
+    ("mode", "expected"),
+    [
+        ("standardize", [-1.0, -1.0, 1.0, 1.0]),
+        ("minmax", [0.0, 0.0, 1.0, 1.0]),
+        ("none", [3.0, 3.0, 5.0, 5.0]),
+    ],
+)
+def test_scale_quality_modes(mode: str, expected: list[float]) -> None:
+    scaled = scale_quality(torch.tensor([[3.0, 3.0, 5.0, 5.0]]), mode)
+    torch.testing.assert_close(scaled, torch.tensor([expected]))
+
+
+def test_scale_quality_of_equal_qualities_is_zero() -> None:
+    for mode in ("standardize", "minmax"):
+        assert (scale_quality(torch.full((4,), 7.0), mode) == 0).all()
+
+
+def test_log_det_split_of_eq_7_and_the_trade_off_of_eq_8() -> None:
+    quality, embedding = random_set(9, 5, seed=4)
+    index = torch.tensor([0, 3, 4, 8])
+    for theta in (0.0, 0.3, 0.7):
+        kernel = quality_diversity_kernel(quality, embedding, theta)
+        log_det = quality_diversity_log_det(quality, embedding, index, theta)
+        assert log_det.item() == pytest.approx(sub_log_det(kernel, index), rel=1e-9)
+        # Eq. (8): (1 - theta) log det(L'_D) = theta sum r + (1 - theta) log det(S_D)
+        r = scale_quality(quality)[index].sum().item()
+        log_det_s = sub_log_det(quality_diversity_kernel(quality, embedding, 0.0), index)
+        assert (1 - theta) * log_det.item() == pytest.approx(theta * r + (1 - theta) * log_det_s, rel=1e-9)
+
+
+def test_log_det_of_a_singular_set_is_minus_inf() -> None:
+    embedding = torch.tensor([[1.0, 0.0], [2.0, 0.0], [0.0, 1.0]], dtype=F64)
+    log_det = quality_diversity_log_det(torch.zeros(3, dtype=F64), embedding, torch.tensor([0, 1]))
+    assert log_det.item() == float("-inf")
+
+
+# --------------------------------------------------------------------------------------------------
+# select
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, F64])
+def test_select_returns_exactly_k_distinct_candidates(dtype: torch.dtype) -> None:
+    for seed in range(5):
+        for n, d, k in ((10, 8, 5), (10, 3, 7), (30, 2, 30), (1, 1, 1)):
+            quality, embedding = random_set(n, d, seed=seed, dtype=dtype)
+            out = select(quality, embedding, k)
+            assert out.index.shape == (k,)
+            assert out.index.dtype == torch.long
+            assert sorted(set(out.index.tolist())) == sorted(out.index.tolist())
+            assert 0 <= out.index.min() and out.index.max() < n
+            assert out.num_greedy == min(k, d)
+
+
+@pytest.mark.parametrize("theta", [0.1, 0.3, 0.5, 0.8])
+def test_select_equals_greedy_map_on_the_explicit_kernel(theta: float) -> None:
+    # (At theta = 0 every diagonal entry is 1: greedy_map breaks the tie by index, select by quality.)
+    for seed in range(8):
+        quality, embedding = random_set(20, 10, seed=seed)
+        kernel = quality_diversity_kernel(quality, embedding, theta)
+        out = select(quality, embedding, 8, theta)
+        index, log_det = greedy_map(kernel, 8, return_log_det=True)
+        assert out.index.tolist() == index.tolist()
+        assert out.num_greedy == 8
+        assert out.log_det.item() == pytest.approx(log_det.item(), rel=1e-9, abs=1e-9)
+        assert out.log_det.item() == pytest.approx(sub_log_det(kernel, out.index), rel=1e-9, abs=1e-9)
+
+
+def test_select_fills_by_quality_when_the_rank_runs_out() -> None:
+    quality, embedding = random_set(10, 3, seed=0)
+    out = select(quality, embedding, 6)
+    assert out.num_greedy == 3
+    assert out.log_det.item() == float("-inf")
+    rest = [i for i in torch.argsort(quality, descending=True).tolist() if i not in out.index[:3].tolist()]
+    assert out.index[3:].tolist() == rest[:3]  # the best remaining, best first
+    greedy_part = select(quality, embedding, 3)
+    assert out.index[:3].tolist() == greedy_part.index.tolist()
+    assert math.isfinite(greedy_part.log_det.item())
+
+
+def test_select_skips_duplicates_until_it_must_fill() -> None:
+    base = torch.tensor([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]], dtype=F64)
+    embedding = base[[0, 0, 0, 1, 1, 1]]
+    quality = torch.tensor([6.0, 5.0, 4.0, 3.0, 2.0, 1.0], dtype=F64)
+    out = select(quality, embedding, 4)
+    assert out.num_greedy == 2
+    assert out.index.tolist() == [0, 3, 1, 2]
+
+
+def test_zero_embedding_is_only_chosen_by_the_fill() -> None:
+    quality, embedding = random_set(6, 3, seed=1)
+    embedding[4] = 0.0
+    quality[4] = 100.0  # the best quality, but no direction
+    out = select(quality, embedding, 3, theta=0.9)
+    assert 4 not in out.index.tolist()
+    assert torch.isfinite(out.log_det)
+    out = select(quality, embedding, 4, theta=0.9)
+    assert out.index[-1] == 4 and out.num_greedy == 3
+
+
+def test_theta_zero_takes_orthogonal_items_over_high_quality_duplicates() -> None:
+    k = 4
+    duplicates = torch.zeros(k, k + 1, dtype=F64)
+    duplicates[:, 0] = 1.0
+    orthogonal = torch.eye(k + 1, dtype=F64)[1:]
+    embedding = torch.cat([duplicates, orthogonal])  # items 0..3: copies; 4..7: orthogonal
+    quality = torch.tensor([10.0] * k + [1.0, 1.2, 0.9, 1.1], dtype=F64)
+    out = select(quality, embedding, k, theta=0.0)
+    chosen = embedding[out.index]
+    torch.testing.assert_close(chosen @ chosen.T, torch.eye(k, dtype=F64))  # mutually orthogonal
+    assert sum(i < k for i in out.index.tolist()) <= 1  # at most one of the copies
+    assert out.log_det.item() == pytest.approx(0.0, abs=1e-12)  # det(S_D) = 1, the maximum
+    # with theta = 0 quality only breaks ties: the first pick is the best of the equally diverse
+    assert out.index[0] == 0
+
+
+def test_theta_near_one_takes_the_top_k_by_quality() -> None:
+    for seed in range(5):
+        quality, embedding = random_set(12, 6, seed=seed)
+        out = select(quality, embedding, 5, theta=0.999)
+        assert out.index.tolist() == torch.argsort(quality, descending=True)[:5].tolist()
+        assert math.isfinite(out.log_det.item())  # no overflow: the quality term stays in log space
+
+
+def test_theta_controls_the_trade_off_monotonically() -> None:
+    quality, embedding = random_set(40, 6, seed=7)
+    mean_quality, diversity = [], []
+    for theta in (0.0, 0.5, 0.9, 0.99):
+        index = select(quality, embedding, 6, theta).index
+        mean_quality.append(quality[index].mean().item())
+        diversity.append(quality_diversity_log_det(quality, embedding, index, 0.0).item())
+    assert mean_quality == sorted(mean_quality)
+    assert diversity == sorted(diversity, reverse=True)
+
+
+def test_select_works_on_raw_returns_of_minus_1e4() -> None:
+    quality, embedding = random_set(10, 8, seed=2)
+    out = select(quality * 1e3 - 1e4, embedding, 5)
+    assert torch.equal(out.index, select(quality, embedding, 5).index)
+    assert math.isfinite(out.log_det.item())
+
+
+def test_select_is_batched() -> None:
+    quality, embedding = random_set(24, 3, seed=3)
+    quality, embedding = quality.reshape(2, 3, 4), embedding.reshape(2, 3, 4, 3)
+    out = select(quality, embedding, 3)
+    assert out.index.shape == (2, 3, 3)
+    assert out.log_det.shape == out.num_greedy.shape == (2, 3)
+    for b in range(2):
+        for c in range(3):
+            single = select(quality[b, c], embedding[b, c], 3)
+            assert out.index[b, c].tolist() == single.index.tolist()
+            assert out.log_det[b, c].item() == pytest.approx(single.log_det.item(), rel=1e-9)
+
+
+def test_select_batch_where_only_some_sets_need_the_fill() -> None:
+    quality = torch.tensor([[3.0, 2.0, 1.0], [3.0, 2.0, 1.0]], dtype=F64)
+    embedding = torch.stack([torch.eye(3, dtype=F64), torch.ones(3, 3, dtype=F64)])
+    out = select(quality, embedding, 3)
+    assert out.num_greedy.tolist() == [3, 1]
+    assert out.index.tolist() == [[0, 1, 2], [0, 1, 2]]
+    assert math.isfinite(out.log_det[0].item()) and out.log_det[1].item() == float("-inf")
+
+
+def test_select_float32_agrees_with_float64() -> None:
+    for seed in range(10):
+        quality, embedding = random_set(30, 8, seed=seed)
+        out64 = select(quality, embedding, 10)
+        out32 = select(quality.float(), embedding.float(), 10)
+        assert out32.index.tolist() == out64.index.tolist()
+        assert out32.log_det.dtype == torch.float32
+        assert out32.log_det.item() == pytest.approx(out64.log_det.item(), rel=1e-4, abs=1e-4)
+
+
+def test_select_float32_treats_duplicates_as_duplicates() -> None:
+    embedding = torch.randn(5, 4).repeat(2, 1)  # each row twice
+    out = select(torch.randn(10), embedding, 8)
+    assert out.num_greedy == 4
+
+
+# --------------------------------------------------------------------------------------------------
+# bad input: ValueError naming the argument
+
+
+def _psd(n: int = 4) -> torch.Tensor:
+    return random_kernel(n, seed=0)
+
+
+def _nan_row() -> torch.Tensor:
+    kernel = _psd()
+    kernel[0, 1] = kernel[1, 0] = float("nan")
+    return kernel
+
+
+def _asymmetric() -> torch.Tensor:
+    kernel = _psd()
+    kernel[0, 3] += 1.0
+    return kernel
+
+
+Q, E, IDX = torch.zeros(4), torch.randn(4, 2), torch.tensor([0, 1])
+NAN, INF = float("nan"), float("inf")
+
+
+@pytest.mark.parametrize(
+    ("fn", "args", "kwargs", "match"),
+    [
+        (greedy_map, (torch.ones(3, 4), 2), {}, "kernel must be square"),
+        (greedy_map, (torch.ones(3), 1), {}, "kernel must have at least 2 dims"),
+        (greedy_map, ([[1.0]], 1), {}, "kernel must be a torch.Tensor"),
+        (greedy_map, (torch.eye(3, dtype=torch.bool), 1), {}, "kernel must be a real tensor"),
+        (greedy_map, (_asymmetric(), 2), {}, "kernel must be symmetric"),
+        (greedy_map, (_nan_row(), 4), {}, "kernel must be finite"),
+        (greedy_map, (torch.diag(torch.tensor([1.0, INF])), 1), {}, "kernel must be finite"),
+        (greedy_map, (torch.diag(torch.tensor([1.0, -1.0])), 1), {}, "positive semidefinite"),
+        (greedy_map, (_psd(), 5), {}, r"k must be an integer in \[1, 4\], got 5"),
+        (greedy_map, (_psd(), 0), {}, r"k must be an integer in \[1, 4\], got 0"),
+        (greedy_map, (_psd(), 2.0), {}, "k must be an integer"),
+        (greedy_map, (_psd(), True), {}, "k must be an integer"),
+        (greedy_map, (_psd(), 2), {"eps": -1.0}, r"eps must be a finite float in \[0, inf\)"),
+        (greedy_map, (_psd(), 2), {"eps": NAN}, "eps must be"),
+        (select, (Q, E, 5), {}, r"select: k must be an integer in \[1, 4\]"),
+        (select, (Q, E, 0), {}, r"k must be an integer in \[1, 4\]"),
+        (select, (Q, E, 2), {"theta": 1.0}, r"theta must be a float in \[0, 1\)"),
+        (select, (Q, E, 2), {"theta": -0.1}, r"theta must be a float in \[0, 1\)"),
+        (select, (Q, E, 2), {"theta": NAN}, r"theta must be a float in \[0, 1\)"),
+        (select, (Q, E, 2), {"eps": -1.0}, "eps must be"),
+        (select, (Q, E, 2), {"quality_scale": "rank"}, "mode must be one of"),
+        (select, (torch.zeros(3), E, 2), {}, "quality must have shape"),
+        (select, (torch.zeros(4, 1), E, 2), {}, "quality must have shape"),
+        (select, (Q, torch.randn(4), 2), {}, "embedding must have at least 2 dims"),
+        (select, (torch.tensor([0.0, NAN]), torch.randn(2, 2), 1), {}, "quality must be finite"),
+        (select, (torch.zeros(2), torch.tensor([[0.0, INF], [1, 0]]), 1), {}, "embedding must be finite"),
+        (quality_diversity_kernel, (Q, E), {"theta": 1.5}, "theta must be"),
+        (quality_diversity_kernel, (torch.zeros(5), E), {}, "quality must have shape"),
+        (quality_diversity_log_det, (Q, E, torch.tensor([0, 4])), {}, r"\[0, 3\]"),
+        (quality_diversity_log_det, (Q, E, torch.tensor([0.0])), {}, "index must be an integer tensor"),
+        (quality_diversity_log_det, (Q, E, IDX), {"theta": 1.0}, "theta must be"),
+        (theta_to_beta, (1.0,), {}, r"theta must be a float in \[0, 1\)"),
+        (scale_quality, (torch.zeros(3), "zscore"), {}, "mode must be one of"),
+    ],
+)
+def test_bad_input_raises_value_error_naming_the_argument(fn, args: tuple, kwargs: dict, match: str) -> None:
+    with pytest.raises(ValueError, match=match):
+        fn(*args, **kwargs)
+
+
+def test_symmetry_tolerance_accepts_float32_rounding() -> None:
+    embedding = torch.randn(50, 512)
+    kernel = embedding @ embedding.T  # not bitwise symmetric in general
+    assert greedy_map(kernel, 10, eps=1e-3).shape == (10,)
+
+
+# --------------------------------------------------------------------------------------------------
+# CUDA (runs only where a GPU is present)
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
+@pytest.mark.parametrize("dtype", [torch.float32, F64])
+def test_cuda_matches_cpu(dtype: torch.dtype) -> None:
+    kernels = torch.stack([random_kernel(50, rank, seed=rank, dtype=dtype) for rank in (50, 7, 20)])
+    index, log_det = greedy_map(kernels.cuda(), 20, eps=1e-3, return_log_det=True)
+    cpu_index, cpu_log_det = greedy_map(kernels, 20, eps=1e-3, return_log_det=True)
+    assert index.device.type == "cuda"
+    assert torch.equal(index.cpu(), cpu_index)
+    torch.testing.assert_close(log_det.cpu(), cpu_log_det, rtol=1e-4, atol=1e-4)
+    quality, embedding = random_set(40, 6, seed=0, dtype=dtype)
+    out = select(quality.cuda(), embedding.cuda(), 10)
+    assert torch.equal(out.index.cpu(), select(quality, embedding, 10).index)
