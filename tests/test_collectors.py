@@ -16,7 +16,12 @@ from torchrl.modules import ProbabilisticActor, TanhNormal
 from torchrl.testing.mocking_classes import ContinuousActionVecMockEnv
 
 from torchrl_htse._keys import AGENT
-from torchrl_htse.collectors import PopulationCollector, PopulationModule, make_population_actor
+from torchrl_htse.collectors import (
+    PopulationCollector,
+    PopulationModule,
+    as_population_env,
+    make_population_actor,
+)
 from torchrl_htse.envs import PointEnv
 
 N, E = 3, 4
@@ -282,6 +287,8 @@ class TestPopulationCollector:
         actor, _ = make_actor()
         with pytest.raises(ValueError, match="num_agents = 3"):
             PopulationCollector(PointEnv((N + 1, E)), actor, frames_per_batch=(N + 1) * E)
+        with pytest.raises(ValueError, match="num_agents = 3"):
+            PopulationCollector(PointEnv(N * E + 1), actor, frames_per_batch=N * E + 1)
         with pytest.raises(ValueError, match="frames_per_batch"):
             PopulationCollector(PointEnv((N, E)), actor, frames_per_batch=N * E + 1)
         with pytest.raises(ValueError, match="policy"):
@@ -296,6 +303,24 @@ class TestPopulationCollector:
         with pytest.raises(ValueError, match="eval_env"):
             collector.evaluate(5)
         collector.shutdown()
+
+
+def test_flat_env_batch_is_laid_out_agent_major():
+    """PointEnv(N * E) gives the same data as PointEnv((N, E)): env i * E + j is agent i's env j."""
+
+    def collect(env):
+        actor, _ = make_actor(seed=0)
+        collector = PopulationCollector(
+            env, actor, frames_per_batch=N * E * 6, exploration_type=ExplorationType.DETERMINISTIC
+        )
+        data = next(iter(collector))
+        collector.shutdown()
+        return data
+
+    flat, shaped = collect(PointEnv(N * E, seed=4)), collect(PointEnv((N, E), seed=4))
+    assert flat.batch_size == shaped.batch_size == (N, E, 6)
+    torch.testing.assert_close(flat["next", "observation"], shaped["next", "observation"])
+    assert as_population_env(PointEnv((N, E)), N).batch_size == (N, E)
 
 
 # --- other environments -------------------------------------------------------------------------

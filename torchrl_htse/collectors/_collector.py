@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import math
 from collections import OrderedDict
 from collections.abc import Callable, Iterator
@@ -18,6 +19,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from torchrl_htse._keys import AGENT
 
+from ._env import as_population_env, population_env_factory
 from ._module import PopulationModule
 
 __all__ = ["PopulationCollector"]
@@ -29,8 +31,9 @@ _MASK = ("collector", "mask")
 class PopulationCollector(BaseCollector):
     """Collects data for a population of N agents with one policy call per step for all of them.
 
-    The environment has batch size ``[N, E]`` (E environments per agent; ``[N]`` means E = 1), and
-    entry ``i`` of its leading dimension belongs to agent ``i``. The policy holds the agents'
+    The environment has batch size ``[N, E]`` (E environments per agent; ``[N]`` means E = 1, and a
+    flat ``[N * E]`` is reshaped agent-major), and entry ``i`` of its leading dimension belongs to
+    agent ``i``. The policy holds the agents'
     stacked parameters in a :class:`PopulationModule` (see :func:`make_population_actor`), so each
     step costs one vectorised network call and one sampling call for the whole population.
 
@@ -47,8 +50,8 @@ class PopulationCollector(BaseCollector):
     :meth:`evaluate`, a deterministic rollout of all agents that returns their trajectories.
 
     Args:
-        create_env_fn: an environment of batch size ``[N]`` or ``[N, E]``, or a callable returning
-            one. With ``num_workers > 1`` it must be a picklable callable (a top-level function or a
+        create_env_fn: an environment of batch size ``[N]``, ``[N, E]`` or ``[N * E]`` (reshaped
+            agent-major by :func:`as_population_env`), or a callable returning one. With ``num_workers > 1`` it must be a picklable callable (a top-level function or a
             :func:`functools.partial` of one), called once per worker and once here to check
             shapes; that copy is kept as the evaluation environment.
         policy: a TensorDict module (usually from :func:`make_population_actor`) containing exactly
@@ -143,9 +146,9 @@ class PopulationCollector(BaseCollector):
 
         if num_workers == 1:
             env = create_env_fn if isinstance(create_env_fn, EnvBase) else create_env_fn()
+            env = as_population_env(env, self.num_agents, name="create_env_fn")
             if not isinstance(create_env_fn, EnvBase):
                 self._owned_envs.append(env)
-            self._check_env(env, "create_env_fn")
             self._check_frames(frames_per_batch, env.batch_size.numel())
             self.env_batch_size = env.batch_size
             self._collector: BaseCollector = Collector(
@@ -163,15 +166,14 @@ class PopulationCollector(BaseCollector):
                     "create_env_fn: with num_workers > 1 it must be a picklable callable returning an "
                     f"environment (each worker builds its own), got {type(create_env_fn).__name__}."
                 )
-            probe = create_env_fn()
+            probe = population_env_factory(create_env_fn, self.num_agents)
             self._owned_envs.append(probe)
-            self._check_env(probe, "create_env_fn()")
             self._check_frames(frames_per_batch, num_workers * probe.batch_size.numel())
             self.env_batch_size = probe.batch_size
             if eval_env is None:
                 self._eval_env = probe
             self._collector = MultiSyncCollector(
-                [create_env_fn] * num_workers,
+                [functools.partial(population_env_factory, create_env_fn, self.num_agents)] * num_workers,
                 policy,
                 frames_per_batch=frames_per_batch,
                 total_frames=total_frames,
@@ -183,18 +185,6 @@ class PopulationCollector(BaseCollector):
         self.closed = False
 
     # ------------------------------------------------------------------ validation
-    def _check_env(self, env: EnvBase, name: str) -> None:
-        if not isinstance(env, EnvBase):
-            raise ValueError(f"{name}: expected a TorchRL EnvBase, got {type(env).__name__}.")
-        batch = env.batch_size
-        if len(batch) not in (1, 2) or batch[0] != self.num_agents:
-            raise ValueError(
-                f"{name}: expected an environment of batch size [N] or [N, E] with N = num_agents = "
-                f"{self.num_agents} (the policy's population size), got batch_size={list(batch)}. "
-                "Build it as e.g. PointEnv((N, E)), SerialEnv(N, make_env) or "
-                "SerialEnv(N, lambda: SerialEnv(E, make_env))."
-            )
-
     @staticmethod
     def _check_frames(frames_per_batch: int, num_envs: int) -> None:
         if (
@@ -332,7 +322,7 @@ class PopulationCollector(BaseCollector):
                     )
                 source = self._create_env_fn
             env = source if isinstance(source, EnvBase) else source()
-            self._check_env(env, "eval_env")
+            env = as_population_env(env, self.num_agents, name="eval_env")
             if not isinstance(source, EnvBase):
                 self._owned_envs.append(env)
             self._eval_env = env
