@@ -7,11 +7,12 @@ For N in {1, 5, 10, 20} agents with E = 1024 // N environments each (N * E ~ 102
 (b) N separate TorchRL ``Collector`` s on ``PointEnv(E)``, one agent each, run one after another,
 (c) ``PointEnv((N, E))`` alone, stepped with random actions (TorchRL ``rollout`` without a policy),
 
-in frames per second (env steps times environments), and the time of one PPO epoch over
-``--ppo-frames`` samples per agent (minibatch 128) for
+in frames per second (env steps times environments), and the time per PPO epoch (an update of
+``--ppo-epochs`` epochs, GAE included, divided by the epochs) over ``--ppo-frames`` samples per
+agent (minibatch 128) for
 :class:`~torchrl_htse.population.PopulationPPO` (one vectorised update) versus a Python loop over N
 TorchRL ``ClipPPOLoss`` learners. Every agent has the same TanhNormal MLP (64, 64) actor and
-MLP (64, 64) critic. The physics runs on one thread in every case (``nthread=1``) and torch on one
+MLP (64, 64) critic. The physics runs on one thread in every case (``nthread=threads``) and torch on one
 thread, so that the three ways compare like for like.
 
 Prints a table and writes ``benchmarks/results/population_throughput.json``. Each figure is the
@@ -85,21 +86,24 @@ def interleaved_best_seconds(fns: dict[str, Callable[[], object]], repeats: int)
 
 
 # --- collection -----------------------------------------------------------------------------------
-def population_collector(n: int, e: int, steps: int):
+def population_collector(n: int, e: int, steps: int, threads: int):
     """(a) one PopulationCollector for all N agents; returns (one batch, shutdown)."""
     actor = make_population_actor([make_net() for _ in range(n)], PointEnv(1).action_spec_unbatched)
     collector = PopulationCollector(
-        PointEnv((n, e), seed=0, nthread=1), actor, frames_per_batch=n * e * steps, eval_env=PointEnv((n, 1))
+        PointEnv((n, e), seed=0, nthread=threads),
+        actor,
+        frames_per_batch=n * e * steps,
+        eval_env=PointEnv((n, 1)),
     )
     it = iter(collector)
     return (lambda: next(it)), collector.shutdown
 
 
-def separate_collectors(n: int, e: int, steps: int):
+def separate_collectors(n: int, e: int, steps: int, threads: int):
     """(b) N TorchRL Collectors with one agent each, run one after another."""
     collectors = [
         Collector(
-            PointEnv(e, seed=i, nthread=1),
+            PointEnv(e, seed=i, nthread=threads),
             single_actor(make_net()),
             frames_per_batch=e * steps,
             auto_register_policy_transforms=False,
@@ -119,18 +123,21 @@ def separate_collectors(n: int, e: int, steps: int):
     return one_round, shutdown
 
 
-def env_random(n: int, e: int, steps: int):
+def env_random(n: int, e: int, steps: int, threads: int):
     """(c) the environment alone, random actions."""
-    env = PointEnv((n, e), seed=0, nthread=1)
+    env = PointEnv((n, e), seed=0, nthread=threads)
     return (lambda: env.rollout(steps, break_when_any_done=False)), env.close
 
 
 # --- PPO update -------------------------------------------------------------------------------------
-def ppo_batch(n: int, frames: int):
+def ppo_batch(n: int, frames: int, threads: int):
     """A collected POINT batch [n, 8, frames // 8] from random initial policies."""
     actor = make_population_actor([make_net() for _ in range(n)], PointEnv(1).action_spec_unbatched)
     collector = PopulationCollector(
-        PointEnv((n, 8), seed=0, nthread=1), actor, frames_per_batch=n * frames, eval_env=PointEnv((n, 1))
+        PointEnv((n, 8), seed=0, nthread=threads),
+        actor,
+        frames_per_batch=n * frames,
+        eval_env=PointEnv((n, 1)),
     )
     data = next(iter(collector))
     collector.shutdown()
@@ -138,16 +145,16 @@ def ppo_batch(n: int, frames: int):
     return data.exclude("loc", "scale")
 
 
-def ppo_vectorised(data, n: int):
-    """One PopulationPPO epoch (GAE included) for all agents."""
+def ppo_vectorised(data, n: int, epochs: int):
+    """One PopulationPPO update of ``epochs`` epochs (GAE included) for all agents."""
     actor = make_population_actor([make_net() for _ in range(n)], PointEnv(1).action_spec_unbatched)
     critic = PopulationModule([make_critic() for _ in range(n)])
-    ppo = PopulationPPO(actor, critic, num_epochs=1, minibatch_size=128)
+    ppo = PopulationPPO(actor, critic, num_epochs=epochs, minibatch_size=128)
     return lambda: ppo.update(data.clone())
 
 
-def ppo_loop(data, n: int):
-    """One epoch of N separate ClipPPOLoss learners (GAE included), looping over agents per minibatch."""
+def ppo_loop(data, n: int, epochs: int):
+    """``epochs`` epochs of N separate ClipPPOLoss learners (GAE included), looping over agents."""
     learners = []
     for _ in range(n):
         actor, critic = single_actor(make_net()), make_critic()
@@ -165,15 +172,16 @@ def ppo_loop(data, n: int):
             with torch.no_grad():
                 gae(agent_data)
             flats.append(agent_data.reshape(-1))
-        perm = torch.randperm(flats[0].batch_size[0])
-        for idx in perm.split(128):
-            for (loss, _, optim), flat in zip(learners, flats):
-                out = loss(flat[idx])
-                total = out["loss_objective"] + out["loss_critic"]
-                optim.zero_grad()
-                total.backward()
-                torch.nn.utils.clip_grad_norm_(list(loss.parameters()), 0.5)
-                optim.step()
+        for _ in range(epochs):
+            perm = torch.randperm(flats[0].batch_size[0])
+            for idx in perm.split(128):
+                for (loss, _, optim), flat in zip(learners, flats):
+                    out = loss(flat[idx])
+                    total = out["loss_objective"] + out["loss_critic"]
+                    optim.zero_grad()
+                    total.backward()
+                    torch.nn.utils.clip_grad_norm_(list(loss.parameters()), 0.5)
+                    optim.step()
 
     return update
 
@@ -186,11 +194,14 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--repeats", type=int, default=5, help="timed rounds per figure (best of)")
     parser.add_argument("--ppo-frames", type=int, default=1024, help="samples per agent in the PPO batch")
     parser.add_argument("--total-envs", type=int, default=TOTAL_ENVS, help="N * E, approximately")
+    parser.add_argument("--ppo-epochs", type=int, default=4, help="epochs per timed PPO update")
+    parser.add_argument("--physics-threads", type=int, default=1, help="mujoco threads per env")
     parser.add_argument("--output", type=Path, default=RESULTS, help="where to write the JSON results")
     parser.add_argument("--quick", action="store_true", help="tiny smoke run (N in {1, 2}, 64 envs)")
     args = parser.parse_args(argv)
     if args.quick:
         args.agents, args.steps, args.repeats, args.ppo_frames, args.total_envs = [1, 2], 5, 1, 256, 64
+        args.ppo_epochs = 1
     torch.set_num_threads(1)
     torch.manual_seed(0)
 
@@ -199,16 +210,17 @@ def main(argv: list[str] | None = None) -> dict:
         e = args.total_envs // n
         frames = n * e * args.steps
         (a, stop_a), (b, stop_b), (c, stop_c) = (
-            population_collector(n, e, args.steps),
-            separate_collectors(n, e, args.steps),
-            env_random(n, e, args.steps),
+            population_collector(n, e, args.steps, args.physics_threads),
+            separate_collectors(n, e, args.steps, args.physics_threads),
+            env_random(n, e, args.steps, args.physics_threads),
         )
         collect = interleaved_best_seconds({"a": a, "b": b, "c": c}, args.repeats)
         for stop in (stop_a, stop_b, stop_c):
             stop()
-        data = ppo_batch(n, args.ppo_frames)
+        data = ppo_batch(n, args.ppo_frames, args.physics_threads)
         ppo = interleaved_best_seconds(
-            {"vec": ppo_vectorised(data, n), "loop": ppo_loop(data, n)}, args.repeats
+            {"vec": ppo_vectorised(data, n, args.ppo_epochs), "loop": ppo_loop(data, n, args.ppo_epochs)},
+            args.repeats,
         )
         row = {
             "num_agents": n,
@@ -216,8 +228,8 @@ def main(argv: list[str] | None = None) -> dict:
             "population_collector": frames / collect["a"],
             "separate_collectors": frames / collect["b"],
             "env_random": frames / collect["c"],
-            "ppo_epoch_vectorised_s": ppo["vec"],
-            "ppo_epoch_loop_s": ppo["loop"],
+            "ppo_epoch_vectorised_s": ppo["vec"] / args.ppo_epochs,
+            "ppo_epoch_loop_s": ppo["loop"] / args.ppo_epochs,
         }
         row["collector_over_separate"] = row["population_collector"] / row["separate_collectors"]
         row["collector_over_env"] = row["population_collector"] / row["env_random"]
@@ -234,9 +246,10 @@ def main(argv: list[str] | None = None) -> dict:
             "statistic": "best of repeats, interleaved",
             "ppo_frames_per_agent": args.ppo_frames,
             "ppo_minibatch": 128,
+            "ppo_epochs_per_update": args.ppo_epochs,
             "policy": "TanhNormal MLP(64, 64); critic MLP(64, 64)",
             "torch_threads": 1,
-            "physics_threads": 1,
+            "physics_threads": args.physics_threads,
         },
         "machine": {
             "processor": platform.machine(),

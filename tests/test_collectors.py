@@ -73,6 +73,15 @@ class TestPopulationModule:
                 torch.testing.assert_close(td["loc"][i], ref["loc"])
                 torch.testing.assert_close(td["scale"][i], ref["scale"])
 
+    def test_single_agent_matches_its_module_and_gets_gradients(self):
+        net = make_net()
+        population = PopulationModule([net])
+        td = TensorDict(observation=torch.randn(1, E, 6), batch_size=[1, E])
+        population(td)
+        torch.testing.assert_close(td["loc"][0], net(td[0].select("observation").clone())["loc"])
+        td["loc"].sum().backward()
+        assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in population.parameters())
+
     def test_only_stacked_parameters_are_registered(self):
         population = PopulationModule([make_net() for _ in range(N)])
         params = list(population.parameters())

@@ -229,6 +229,22 @@ def test_reset_agent_resets_its_critic_and_optimiser_state_only(batch):
         assert (critic.params.data[i] == critic_before[i]).all()
 
 
+def test_checkpoint_round_trip_resumes_identically(batch):
+    actor, critic, _, _ = make_agents(seed=6)
+    ppo = PopulationPPO(actor, critic, num_epochs=1, minibatch_size=64)
+    ppo.update(batch.clone())
+    checkpoint = copy.deepcopy({"ppo": ppo.state_dict(), "optimizer": ppo.optimizer.state_dict()})
+    actor2, critic2, _, _ = make_agents(seed=7)  # other initial weights, fresh optimiser
+    resumed = PopulationPPO(actor2, critic2, num_epochs=1, minibatch_size=64)
+    resumed.load_state_dict(checkpoint["ppo"])
+    resumed.optimizer.load_state_dict(checkpoint["optimizer"])
+    for model in (ppo, resumed):
+        model.generator = torch.Generator().manual_seed(0)
+        model.update(batch.clone())
+    torch.testing.assert_close(actor2.module[0].params.data, actor.module[0].params.data)
+    torch.testing.assert_close(critic2.params.data, critic.params.data)
+
+
 def test_bad_input_fails_early(batch):
     actor, critic, _, _ = make_agents()
     ppo = PopulationPPO(actor, critic)

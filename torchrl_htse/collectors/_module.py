@@ -149,7 +149,10 @@ class PopulationModule(TensorDictModuleBase):
         inputs = tensordict.select(*self.in_keys, strict=True)
         if inputs._has_names():
             inputs.names = None  # vmap does not accept named dimensions; this is a shallow copy
-        outputs = torch.vmap(self._call_agent, (0, 0))(self.params, inputs)
+        if self.num_agents == 1:  # no vmap needed (saves its per-call overhead)
+            outputs = self._call_agent(self.params[0], inputs[0]).unsqueeze(0)
+        else:
+            outputs = torch.vmap(self._call_agent, (0, 0))(self.params, inputs)
         for key in self.out_keys:
             tensordict.set(key, outputs.get(key))
         return tensordict

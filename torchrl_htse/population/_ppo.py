@@ -224,6 +224,18 @@ class PopulationPPO(nn.Module):
         with torch.no_grad():
             self.advantage_module(data)
         flat = data.reshape(n, -1)
+        # Minibatches only carry what the loss reads (indexing every entry costs time).
+        keys = self.loss_module.tensor_keys
+        needed = {
+            *self.actor_population.in_keys,
+            *self.critic_population.in_keys,
+            keys.action,
+            keys.sample_log_prob,
+            keys.advantage,
+            keys.value_target,
+            keys.value,
+        }
+        train = flat.select(*needed, strict=False)
         num_samples = flat.batch_size[1]
         mb = min(self.minibatch_size, num_samples)
         sums = {k: torch.zeros(n) for k in ("loss_objective", "loss_critic", "loss_entropy", "grad_norm")}
@@ -231,7 +243,7 @@ class PopulationPPO(nn.Module):
         for _ in range(self.num_epochs):
             perm = torch.randperm(num_samples, generator=self.generator)
             for idx in perm.split(mb):
-                out = self.loss_module(flat[:, idx])
+                out = self.loss_module(train[:, idx])
                 per_agent = {k: v.reshape(n, -1).mean(-1) for k, v in out.items() if k.startswith("loss_")}
                 loss = sum(per_agent.values()).sum()
                 self.optimizer.zero_grad(set_to_none=True)
