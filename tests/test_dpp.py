@@ -89,6 +89,14 @@ def test_rank_deficient_kernel_stops_at_its_rank() -> None:
         assert math.isfinite(log_det.item())
 
 
+def test_picks_are_distinct_even_when_rounding_noise_is_all_that_is_left() -> None:
+    # float32, eps=0: after the rank is used up every gain is rounding noise, a picked item's too.
+    for seed in range(10):
+        kernel = 1e4 * random_kernel(12, 2, seed=seed, dtype=torch.float32)
+        index = greedy_map(kernel, 12, eps=0.0)
+        assert len(set(index.tolist())) == index.numel()
+
+
 def test_eps_stops_when_the_best_gain_is_not_above_it() -> None:
     kernel = random_kernel(12, seed=5)
     full, _ = naive_greedy_map(kernel, 12)
@@ -407,6 +415,11 @@ def test_theta_zero_takes_orthogonal_items_over_high_quality_duplicates() -> Non
     assert out.log_det.item() == pytest.approx(0.0, abs=1e-12)  # det(S_D) = 1, the maximum
     # with theta = 0 quality only breaks ties: the first pick is the best of the equally diverse
     assert out.index[0] == 0
+
+
+def test_theta_zero_breaks_exact_ties_by_quality() -> None:
+    out = select(torch.tensor([1.0, 3.0, 2.0]), torch.eye(3), 3, theta=0.0)
+    assert out.index.tolist() == [1, 2, 0]  # all equally diverse: best quality first
 
 
 def test_theta_near_one_takes_the_top_k_by_quality() -> None:

@@ -131,7 +131,9 @@ def greedy_map(
 def greedy_map(
     kernel: torch.Tensor, k: int, eps: float = 1e-10, *, return_log_det: bool = False
 ) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor]:
-    """Greedy MAP inference for a DPP: approximately ``argmax_{|Y| <= k} det(L_Y)``, Eq. (1) and (9).
+    """Greedy MAP inference for a DPP: approximately ``argmax_{|Y| <= k} det(L_Y)``, the paper's Eq. (1).
+
+    HTSE's selection (Eq. (9)) is this search on the kernel ``L'``; :func:`select` runs it there.
 
     Fast greedy MAP of Chen, Zhang & Zhou ("Fast greedy MAP inference for determinantal point
     process to improve recommendation diversity", NeurIPS 2018): incremental Cholesky updates,

@@ -26,7 +26,7 @@ _NORM_EPS = 1e-12
 
 
 def theta_to_beta(theta: float) -> float:
-    """The quality weight ``beta = theta / (2 (1 - theta))`` of the kernel ``L'`` (paper, above Eq. (8)).
+    """The quality weight ``beta = theta / (2 (1 - theta))`` of the kernel ``L'`` (defined with Eq. (8)).
 
     With it, ``log det(L'_D) = (theta * sum_{i in D} r_i + (1 - theta) * log det(S_D)) / (1 - theta)``,
     the trade-off of Eq. (8): ``theta = 0`` is diversity alone, ``theta -> 1`` quality alone.
@@ -183,10 +183,10 @@ def quality_diversity_log_det(
     """``log det(L'_D) = 2 beta sum_{i in D} r_i + log det(S_D)``: Eq. (7) for the kernel ``L'``.
 
     Eq. (7) splits the log-probability of a set ``D`` into a quality term and a diversity term;
-    with ``L'`` the quality term is ``sum log(exp(beta r_i)^2)``, and dividing by
-    ``1 / (1 - theta)`` gives Eq. (8). Computed in this split form it stays finite where the
-    kernel itself would overflow (``theta`` close to 1). ``r`` is scaled over the whole candidate
-    set, not over ``D``.
+    with ``L'`` the quality term is ``sum_i log(exp(beta r_i)^2)``, and times ``1 - theta`` the
+    whole is Eq. (8): ``theta sum_i r_i + (1 - theta) log det(S_D)``. Computed in this split form
+    it stays finite where the kernel itself would overflow (``theta`` close to 1). ``r`` is scaled
+    over the whole candidate set, not over ``D``.
 
     Args:
         quality: raw qualities ``[..., N]``.
