@@ -252,6 +252,11 @@ def test_bad_input_fails_early(batch):
         ppo.update(batch[:2].clone())
     with pytest.raises(ValueError, match="action_log_prob"):
         ppo.update(batch.exclude("action_log_prob"))
+    padded = batch.clone()
+    padded["collector", "mask"] = torch.ones(padded.batch_size, dtype=torch.bool)
+    padded["collector", "mask"][:, :, -1] = False
+    with pytest.raises(ValueError, match="split_trajs"):
+        ppo.update(padded)
     with pytest.raises(ValueError, match="critic"):
         PopulationPPO(actor, PopulationModule([make_critic() for _ in range(N + 1)]))
     with pytest.raises(ValueError, match="minibatch_size"):

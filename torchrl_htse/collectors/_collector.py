@@ -61,7 +61,8 @@ class PopulationCollector(BaseCollector):
         frames_per_batch: frames per yielded batch, over all agents; a multiple of the number of
             environments (``N * E``, times ``num_workers``).
         total_frames: frames to collect before iteration stops; ``-1`` (default) never stops.
-        num_workers: worker processes; ``None`` or 1 collects in this process.
+        num_workers: worker processes; ``None`` or 1 collects in this process. Call
+            :meth:`set_seed` so that the workers' environments differ.
         split_trajs: if ``True``, each agent's batch is split into zero-padded trajectories and the
             batch has shape ``[N, max_trajs, max_len]`` with a ``("collector", "mask")`` entry.
         eval_env: the environment :meth:`evaluate` runs on (batch ``[N]`` or ``[N, E']``), or a

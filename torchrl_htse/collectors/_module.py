@@ -17,10 +17,10 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torch import nn
-from torchrl.data import TensorSpec
+from torchrl.data import Composite, TensorSpec
 from torchrl.modules import ProbabilisticActor, TanhNormal
 
-from torchrl_htse._keys import ACTION_LOG_PROB
+from torchrl_htse._keys import ACTION, ACTION_LOG_PROB
 
 __all__ = ["PopulationModule", "make_population_actor"]
 
@@ -52,8 +52,7 @@ class PopulationModule(TensorDictModuleBase):
         >>> from torch import nn
         >>> from tensordict import TensorDict
         >>> from tensordict.nn import TensorDictModule
-        >>> torch.manual_seed(0)  # doctest: +ELLIPSIS
-        <torch._C.Generator object at ...>
+        >>> _ = torch.manual_seed(0)
         >>> nets = [TensorDictModule(nn.Linear(3, 2), ["observation"], ["loc"]) for _ in range(4)]
         >>> population = PopulationModule(nets)
         >>> population.num_agents, population.params.batch_size
@@ -305,9 +304,8 @@ def make_population_actor(
             f"nets: expected networks writing 'loc' and 'scale', got out_keys={population.out_keys}."
         )
     if distribution_kwargs is None:
-        space = getattr(action_spec, "space", None)
-        if action_spec.__class__.__name__ == "Composite":
-            space = getattr(action_spec["action"], "space", None)
+        leaf = action_spec[ACTION] if isinstance(action_spec, Composite) else action_spec
+        space = getattr(leaf, "space", None)
         distribution_kwargs = {}
         if space is not None and hasattr(space, "low"):
             distribution_kwargs = {"low": space.low, "high": space.high}

@@ -28,6 +28,8 @@ from ._stats import episode_returns
 
 __all__ = ["PopulationPPO"]
 
+_MASK = ("collector", "mask")
+
 
 class PopulationPPO(nn.Module):
     """Trains N PPO agents at once with one vectorised update (Schulman et al., 2017, Eq. 7).
@@ -79,8 +81,7 @@ class PopulationPPO(nn.Module):
         >>> from torchrl_htse.collectors import PopulationCollector, PopulationModule, make_population_actor
         >>> from torchrl_htse.envs import PointEnv
         >>> from torchrl_htse.population import PopulationPPO
-        >>> torch.manual_seed(0)  # doctest: +ELLIPSIS
-        <torch._C.Generator object at ...>
+        >>> _ = torch.manual_seed(0)
         >>> N, E = 4, 8
         >>> env = PointEnv((N, E), seed=0)
         >>> actor = make_population_actor(
@@ -190,6 +191,11 @@ class PopulationPPO(nn.Module):
             (NEXT, TERMINATED),
         ]
         present = set(data.keys(include_nested=True))
+        if _MASK in present and not data.get(_MASK).all():
+            raise ValueError(
+                "data: holds zero-padded trajectories (a ('collector', 'mask') entry with padding); "
+                "collect with split_trajs=False for PPO."
+            )
         missing = [k for k in needed if k not in present]
         if missing:
             raise ValueError(
