@@ -29,8 +29,8 @@ test-slow: $(STAMP)
 
 lint: $(STAMP)
 	$(PY) -m pip install --quiet ruff
-	$(PY) -m ruff check torchrl_htse tests benchmarks recipes
-	$(PY) -m ruff format --check torchrl_htse tests benchmarks recipes
+	$(PY) -m ruff check torchrl_htse tests benchmarks recipes examples
+	$(PY) -m ruff format --check torchrl_htse tests benchmarks recipes examples
 
 bench: $(STAMP)
 	for b in benchmarks/*.py; do $(PY) $$b || exit 1; done

@@ -28,7 +28,7 @@ EMBEDDING = "embedding"
 QUALITY = "quality"
 #: Boolean mask of the candidates kept by a DPP selection.
 DPP_SELECTED = "dpp_selected"
-#: Pick order of a DPP selection (indices, padded with -1).
+#: Position of each candidate in the DPP pick order (0 = first pick), -1 where not picked.
 DPP_ORDER = "dpp_order"
 #: Index of the population member a sample belongs to.
 AGENT = "agent"
@@ -38,3 +38,11 @@ Z_LOC = "z_loc"
 Z_SCALE = "z_scale"
 #: Trajectory decoded from ``z`` and ``s_0`` (``s_0, s_1_hat, ..., s_T_hat``), same shape as the observations.
 RECONSTRUCTION = "reconstruction"
+#: Speed of the agent in m/s, shape ``[..., 1]`` (intersection task).
+SPEED = "speed"
+#: Whether the agent collided in this step, shape ``[..., 1]`` bool (intersection task).
+COLLISION = "collision"
+#: Positions ``[x, y]`` of the other vehicles, shape ``[..., cars, 2]`` (intersection task).
+TRAFFIC_POSITION = "traffic_position"
+#: Which entries of ``traffic_position`` hold a vehicle on the road, shape ``[..., cars]`` bool.
+TRAFFIC_MASK = "traffic_mask"
