@@ -233,6 +233,8 @@ def main(argv: list[str] | None = None) -> dict:
         }
         row["collector_over_separate"] = row["population_collector"] / row["separate_collectors"]
         row["collector_over_env"] = row["population_collector"] / row["env_random"]
+        # (a) cannot beat the env alone, so (c)/(b) bounds the speed-up (a)/(b) on this env
+        row["env_over_separate"] = row["env_random"] / row["separate_collectors"]
         row["ppo_loop_over_vectorised"] = row["ppo_epoch_loop_s"] / row["ppo_epoch_vectorised_s"]
         rows.append(row)
         print_row(row, header=len(rows) == 1)
@@ -268,12 +270,12 @@ def print_row(row: dict, header: bool) -> None:
     if header:
         print(
             f"{'N':>3} {'E':>5} | {'(a) pop fps':>11} {'(b) sep fps':>11} {'(c) env fps':>11} | "
-            f"{'a/b':>5} {'a/c':>5} | {'PPO vec s':>9} {'PPO loop s':>10} {'loop/vec':>8}"
+            f"{'a/b':>5} {'a/c':>5} {'c/b':>5} | {'PPO vec s':>9} {'PPO loop s':>10} {'loop/vec':>8}"
         )
     print(
         f"{row['num_agents']:>3} {row['envs_per_agent']:>5} | {row['population_collector']:>11.0f} "
         f"{row['separate_collectors']:>11.0f} {row['env_random']:>11.0f} | {row['collector_over_separate']:>5.2f} "
-        f"{row['collector_over_env']:>5.2f} | {row['ppo_epoch_vectorised_s']:>9.3f} {row['ppo_epoch_loop_s']:>10.3f} "
+        f"{row['collector_over_env']:>5.2f} {row['env_over_separate']:>5.2f} | {row['ppo_epoch_vectorised_s']:>9.3f} {row['ppo_epoch_loop_s']:>10.3f} "
         f"{row['ppo_loop_over_vectorised']:>8.2f}",
         flush=True,
     )

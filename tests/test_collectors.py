@@ -3,6 +3,10 @@
 from __future__ import annotations
 
 import functools
+import json
+import subprocess
+import sys
+from pathlib import Path
 
 import pytest
 import torch
@@ -115,6 +119,18 @@ class TestPopulationModule:
         reset = population.params.data
         assert (reset[1] != after[1]).any()
         assert (reset[0] == before[0]).all() and (reset[2] == before[2]).all()
+
+    def test_reset_agent_keeps_buffers(self):
+        nets = [make_net() for _ in range(N)]
+        for i, net in enumerate(nets):  # a per-agent buffer, like a fixed latent z
+            net.module.register_buffer("z", torch.full((2,), float(i)))
+        population = PopulationModule(nets)
+        before = population.params.data.clone()
+        population.reset_agent(2)
+        assert (population.params.data[2]["module", "z"] == 2.0).all()
+        assert (
+            population.params.data[2]["module", "0", "weight"] != before[2]["module", "0", "weight"]
+        ).any()
 
     def test_set_agent_accepts_a_module_containing_the_network(self):
         actor, _ = make_actor()
@@ -383,3 +399,13 @@ def test_workers_join_env_dimension_and_see_replaced_agents():
     assert torch.allclose(second["loc"][2], torch.full_like(second["loc"][2], -0.5))
     ref = nets[0](second[0].select("observation").clone())
     torch.testing.assert_close(second["loc"][0], ref["loc"])
+
+
+def test_throughput_benchmark_smoke_run(tmp_path):
+    """The benchmark script runs end to end and writes its JSON (tiny sizes)."""
+    script = Path(__file__).parents[1] / "benchmarks" / "population_throughput.py"
+    output = tmp_path / "population_throughput.json"
+    subprocess.run([sys.executable, str(script), "--quick", "--output", str(output)], check=True, timeout=300)
+    rows = json.loads(output.read_text())["rows"]
+    assert [row["num_agents"] for row in rows] == [1, 2]
+    assert all(row["population_collector"] > 0 and row["ppo_epoch_vectorised_s"] > 0 for row in rows)

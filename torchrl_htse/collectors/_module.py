@@ -199,11 +199,12 @@ class PopulationModule(TensorDictModuleBase):
 
     @torch.no_grad()
     def reset_agent(self, agent: int) -> None:
-        """Re-initialises agent ``agent`` with fresh random parameters.
+        """Re-initialises agent ``agent``'s parameters with fresh random values.
 
         Every submodule of a copy of the template that has a ``reset_parameters`` method is reset
-        (PyTorch's default initialisation, drawn from the global RNG). For a custom initialisation
-        use ``set_agent(agent, make_module())`` instead.
+        (PyTorch's default initialisation, drawn from the global RNG). Buffers (e.g. a fixed latent
+        ``z`` or normalisation statistics) keep the agent's own values. For a custom
+        initialisation use ``set_agent(agent, make_module())`` instead.
 
         Raises:
             ValueError: if ``agent`` is not in ``[0, N)``.
@@ -213,7 +214,11 @@ class PopulationModule(TensorDictModuleBase):
         for module in fresh.modules():
             if hasattr(module, "reset_parameters"):
                 module.reset_parameters()
-        self.set_agent(agent, fresh)
+        values = TensorDict.from_module(fresh)
+        target = self.params.data[agent]
+        for name, _ in fresh.named_parameters():
+            key = tuple(name.split("."))
+            target.get(key).copy_(values.get(key))
 
     def agent_module(self, agent: int) -> TensorDictModuleBase:
         """Returns a standalone single-agent module holding a copy of agent ``agent``'s parameters.
