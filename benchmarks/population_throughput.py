@@ -9,16 +9,17 @@ For N in {1, 5, 10, 20} agents with E = 1024 // N environments each (N * E ~ 102
 
 in frames per second (env steps times environments), and the time per PPO epoch (an update of
 ``--ppo-epochs`` epochs, GAE included, divided by the epochs) over ``--ppo-frames`` samples per
-agent (minibatch 128) for
-:class:`~torchrl_htse.population.PopulationPPO` (one vectorised update) versus a Python loop over N
-TorchRL ``ClipPPOLoss`` learners. Every agent has the same TanhNormal MLP (64, 64) actor and
-MLP (64, 64) critic. The physics runs on one thread in every case (``nthread=threads``) and torch on one
-thread, so that the three ways compare like for like.
+agent (minibatch 128) for :class:`~torchrl_htse.population.PopulationPPO` (one vectorised update)
+versus a Python loop over N TorchRL ``ClipPPOLoss`` learners. Every agent has the same TanhNormal
+MLP (64, 64) actor and MLP (64, 64) critic. The physics runs on ``--physics-threads`` threads
+(default 1) in every case and torch on one thread, so that the three ways compare like for like.
+Since (a) cannot outrun the environment alone, (c)/(b) bounds the speed-up (a)/(b).
 
 Prints a table and writes ``benchmarks/results/population_throughput.json``. Each figure is the
 best of ``--repeats`` timings after a warm-up, the ways being compared taking turns in every round
-(the machine may be shared: turns spread outside load over all of them alike). Run: ``python benchmarks/population_throughput.py``
-(about two minutes on two cores; ``--quick`` for a smoke run).
+(on a shared machine, turns spread outside load over all of them alike).
+Run: ``python benchmarks/population_throughput.py`` (about two minutes on two cores; ``--quick``
+for a smoke run).
 """
 
 from __future__ import annotations
@@ -195,13 +196,20 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--ppo-frames", type=int, default=1024, help="samples per agent in the PPO batch")
     parser.add_argument("--total-envs", type=int, default=TOTAL_ENVS, help="N * E, approximately")
     parser.add_argument("--ppo-epochs", type=int, default=4, help="epochs per timed PPO update")
-    parser.add_argument("--physics-threads", type=int, default=1, help="mujoco threads per env")
+    parser.add_argument(
+        "--physics-threads",
+        type=int,
+        default=1,
+        help="mujoco threads per env; 0: each env's default (all cores from 256 copies, else 1)",
+    )
     parser.add_argument("--output", type=Path, default=RESULTS, help="where to write the JSON results")
     parser.add_argument("--quick", action="store_true", help="tiny smoke run (N in {1, 2}, 64 envs)")
     args = parser.parse_args(argv)
     if args.quick:
         args.agents, args.steps, args.repeats, args.ppo_frames, args.total_envs = [1, 2], 5, 1, 256, 64
         args.ppo_epochs = 1
+    if args.physics_threads == 0:
+        args.physics_threads = None
     torch.set_num_threads(1)
     torch.manual_seed(0)
 
@@ -251,7 +259,7 @@ def main(argv: list[str] | None = None) -> dict:
             "ppo_epochs_per_update": args.ppo_epochs,
             "policy": "TanhNormal MLP(64, 64); critic MLP(64, 64)",
             "torch_threads": 1,
-            "physics_threads": args.physics_threads,
+            "physics_threads": args.physics_threads if args.physics_threads else "env default",
         },
         "machine": {
             "processor": platform.machine(),

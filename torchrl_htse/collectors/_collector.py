@@ -284,6 +284,13 @@ class PopulationCollector(BaseCollector):
                 if not env.is_closed:
                     env.close()
 
+    def __repr__(self) -> str:
+        return (
+            f"{type(self).__name__}(num_agents={self.num_agents}, env_batch_size={list(self.env_batch_size)}, "
+            f"num_workers={self.num_workers}, frames_per_batch={self.frames_per_batch}, "
+            f"total_frames={self.total_frames})"
+        )
+
     @property
     def inner_collector(self) -> BaseCollector:
         """The TorchRL collector doing the work (a ``Collector`` or a ``MultiSyncCollector``)."""
