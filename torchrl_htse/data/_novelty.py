@@ -47,11 +47,23 @@ def trajectory_novelty(
     if not isinstance(positions, torch.Tensor) or positions.ndim != 3:
         shape = tuple(positions.shape) if isinstance(positions, torch.Tensor) else type(positions).__name__
         raise ValueError(f"positions must have shape [N, T, P], got {shape}")
+    return nearest_trajectories(positions, reference, k=k, chunk_size=chunk_size)[0].mean(1)
+
+
+def nearest_trajectories(
+    positions: torch.Tensor, reference: torch.Tensor, *, k: int, chunk_size: int = 4096
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Distances ``[N, k']`` and indices ``[N, k']`` of the ``k' = min(k, M)`` nearest references, ascending."""
     k = min(k, reference.shape[0])
-    nearest = None
+    nearest = index = None
     for start in range(0, reference.shape[0], chunk_size):
         distances = trajectory_distance(positions, reference[start : start + chunk_size], pairwise=True)
+        indices = torch.arange(start, start + distances.shape[1], device=distances.device).expand_as(
+            distances
+        )
         if nearest is not None:
             distances = torch.cat([nearest, distances], dim=1)
-        nearest = distances.topk(min(k, distances.shape[1]), dim=1, largest=False).values
-    return nearest.mean(1)
+            indices = torch.cat([index, indices], dim=1)
+        nearest, picked = distances.topk(min(k, distances.shape[1]), dim=1, largest=False)
+        index = indices.gather(1, picked)
+    return nearest, index

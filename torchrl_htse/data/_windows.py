@@ -82,8 +82,15 @@ def trajectory_windows(
     else:
         rollout = rollout.exclude(NEXT)
     rollout = rollout.reshape(-1, length)
-    done = done.reshape(-1, length).bool()
+    rows, starts = window_starts(done.reshape(-1, length), window, stride)
+    time_index = starts[:, None] + torch.arange(window + 1, device=starts.device)
+    return rollout[rows[:, None].expand_as(time_index), time_index]
 
+
+def window_starts(done: torch.Tensor, window: int, stride: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """Rows and start steps of the windows of ``window + 1`` steps inside one episode, for ``done [N, L]``."""
+    done = done.bool()
+    length = done.shape[-1]
     steps = torch.arange(length, device=done.device).expand_as(done)
     starts_episode = torch.zeros_like(done)
     starts_episode[:, 0] = True
@@ -94,5 +101,4 @@ def trajectory_windows(
     start_ok = ((steps - episode_start) % stride == 0)[:, :usable]
     start_ok &= episode[:, :usable] == episode[:, window : window + usable]  # same episode at both ends
     rows, starts = start_ok.nonzero(as_tuple=True)
-    time_index = starts[:, None] + torch.arange(window + 1, device=done.device)
-    return rollout[rows[:, None].expand_as(time_index), time_index]
+    return rows, starts
