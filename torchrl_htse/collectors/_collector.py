@@ -145,10 +145,34 @@ class PopulationCollector(BaseCollector):
         self._eval_env: EnvBase | None = None
         self._create_env_fn = create_env_fn
 
+        try:
+            self._build(
+                create_env_fn, policy, frames_per_batch, total_frames, exploration_type, collector_kwargs
+            )
+        except Exception:
+            for env in self._owned_envs:
+                if not env.is_closed:
+                    env.close()
+            raise
+        self.closed = False
+
+    def _build(
+        self,
+        create_env_fn: EnvBase | Callable[[], EnvBase],
+        policy: TensorDictModuleBase,
+        frames_per_batch: int,
+        total_frames: int,
+        exploration_type: ExplorationType,
+        collector_kwargs: dict[str, Any],
+    ) -> None:
+        """Makes the environment(s) and TorchRL's collector (in-process or with workers)."""
+        num_workers = self.num_workers
+        eval_env = self._eval_env_arg
         if num_workers == 1:
-            env = create_env_fn if isinstance(create_env_fn, EnvBase) else create_env_fn()
-            env = as_population_env(env, self.num_agents, name="create_env_fn")
-            if not isinstance(create_env_fn, EnvBase):
+            if isinstance(create_env_fn, EnvBase):
+                env = as_population_env(create_env_fn, self.num_agents, name="create_env_fn")
+            else:
+                env = population_env_factory(create_env_fn, self.num_agents)
                 self._owned_envs.append(env)
             self._check_frames(frames_per_batch, env.batch_size.numel())
             self.env_batch_size = env.batch_size
@@ -183,7 +207,6 @@ class PopulationCollector(BaseCollector):
                 exploration_type=exploration_type,
                 **collector_kwargs,
             )
-        self.closed = False
 
     # ------------------------------------------------------------------ validation
     @staticmethod

@@ -57,4 +57,10 @@ def as_population_env(env: EnvBase, num_agents: int, *, name: str = "env") -> En
 
 def population_env_factory(create_env_fn: Callable[[], EnvBase], num_agents: int) -> EnvBase:
     """Worker-side factory: ``as_population_env(create_env_fn(), num_agents)`` (picklable via partial)."""
-    return as_population_env(create_env_fn(), num_agents, name="create_env_fn()")
+    env = create_env_fn()
+    try:
+        return as_population_env(env, num_agents, name="create_env_fn()")
+    except ValueError:
+        if isinstance(env, EnvBase) and not env.is_closed:
+            env.close()
+        raise
