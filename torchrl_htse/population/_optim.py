@@ -88,7 +88,7 @@ class PopulationAdam(torch.optim.Optimizer):
 
     @torch.no_grad()
     def step(self, closure=None):
-        """Performs one Adam step for every agent (agents without gradients are skipped per tensor)."""
+        """Performs one Adam step for every agent at once (tensors without a gradient are skipped)."""
         loss = None
         if closure is not None:
             with torch.enable_grad():

@@ -254,10 +254,8 @@ class PopulationPPO(nn.Module):
                 loss = sum(per_agent.values()).sum()
                 self.optimizer.zero_grad(set_to_none=True)
                 loss.backward()
-                if self.max_grad_norm is not None:
-                    norms = clip_grad_norm_per_agent(self._params, self.max_grad_norm, n)
-                else:
-                    norms = clip_grad_norm_per_agent(self._params, float("inf"), n)
+                limit = float("inf") if self.max_grad_norm is None else self.max_grad_norm
+                norms = clip_grad_norm_per_agent(self._params, limit, n)
                 self.optimizer.step()
                 for k in ("loss_objective", "loss_critic", "loss_entropy"):
                     if k in per_agent:
