@@ -287,6 +287,7 @@ class IntersectionEnv(EnvBase):
         self._car_present = np.zeros((n, m), dtype=bool)
         self._car_ids: list[list[str]] = [[] for _ in range(n)]
         self._car_slot: dict[str, tuple[int, int]] = {}
+        self._car_index_cache: tuple[list[str], np.ndarray, np.ndarray] | None = None
 
     def _set_seed(self, seed: int | None) -> None:
         children = np.random.SeedSequence(seed).spawn(self._num)
@@ -379,6 +380,7 @@ class IntersectionEnv(EnvBase):
         for vid in self._car_ids[k]:
             if self._car_slot.pop(vid, None) is not None:
                 vehicle.remove(vid)
+        self._car_index_cache = None
         self._episodes[k] += 1
         ego_lane = self._lanes[EGO_ROUTE]
         front = self.start_x + self.ego_type.length / 2 - ego_lane.start[0]
@@ -433,30 +435,25 @@ class IntersectionEnv(EnvBase):
         with self._session.calls("stepping") as ls:
             vehicle = ls.vehicle
             set_speed, get_position, get_speed = vehicle.setSpeed, vehicle.getPosition, vehicle.getSpeed
-            egos = [(k, self._ego_ids[k]) for k in np.flatnonzero(self._ego_present).tolist()]
-            for k, ego in egos:
-                set_speed(ego, float(target[k]))
+            ego_index = np.flatnonzero(self._ego_present)
+            for ego, speed in zip([self._ego_ids[k] for k in ego_index], target[ego_index].tolist()):
+                set_speed(ego, speed)
             ls.simulationStep()
             colliding = set(ls.simulation.getCollidingVehiclesIDList())
-            for vid in ls.simulation.getArrivedIDList():
-                slot = self._car_slot.pop(vid, None)
-                if slot is not None:
-                    self._car_present[slot] = False
-                elif vid.startswith("ego"):
-                    k = int(vid[3:].split(".")[0])
-                    if self._ego_ids[k] == vid:
-                        self._ego_present[k] = False
-            for k, ego in egos:
-                if self._ego_present[k]:
-                    x, y = get_position(ego)
-                    self._ego_centre[k] = (x - self._offsets[k, 0] - half_ego, y - self._offsets[k, 1])
-                    self._ego_speed[k] = get_speed(ego)
-                    self._collided[k] = ego in colliding
-            for vid, (k, j) in self._car_slot.items():
-                x, y = get_position(vid)
-                self._car_centre[k, j] = (x - self._offsets[k, 0], y - self._offsets[k, 1])
-                self._car_speed_now[k, j] = get_speed(vid)
-            self._car_centre[self._car_present] -= half_car * self._car_heading[self._car_present]
+            self._forget_arrived(ls.simulation.getArrivedIDList())
+            ego_index = np.flatnonzero(self._ego_present)
+            egos = [self._ego_ids[k] for k in ego_index]
+            self._collided[:] = False
+            if egos:
+                xy = np.array([get_position(ego) for ego in egos])
+                self._ego_centre[ego_index] = xy - self._offsets[ego_index] - (half_ego, 0.0)
+                self._ego_speed[ego_index] = [get_speed(ego) for ego in egos]
+                self._collided[ego_index] = [ego in colliding for ego in egos]
+            cars, ks, js = self._car_index()
+            if cars:
+                xy = np.array([get_position(car) for car in cars])
+                self._car_centre[ks, js] = xy - self._offsets[ks] - half_car * self._car_heading[ks, js]
+                self._car_speed_now[ks, js] = [get_speed(car) for car in cars]
         self._steps += 1
         distance2 = np.square(self._ego_centre - self.goal).sum(-1) / self.distance_scale**2
         reward = -distance2 + self.collision_reward * self._collided
@@ -474,6 +471,26 @@ class IntersectionEnv(EnvBase):
             batch_size=self.batch_size,
             device=self.device,
         )
+
+    def _forget_arrived(self, arrived: Sequence[str]) -> None:
+        """Mark vehicles that reached the end of their route (and left SUMO) as gone."""
+        for vid in arrived:
+            slot = self._car_slot.pop(vid, None)
+            if slot is not None:
+                self._car_present[slot] = False
+                self._car_index_cache = None
+            elif vid.startswith("ego"):
+                k = int(vid[3:].split(".")[0])
+                if self._ego_ids[k] == vid:
+                    self._ego_present[k] = False
+
+    def _car_index(self) -> tuple[list[str], np.ndarray, np.ndarray]:
+        """Ids of the crossing cars on the road and their (copy, slot) indices, cached until cars come or go."""
+        if self._car_index_cache is None:
+            cars = list(self._car_slot)
+            kj = np.array(list(self._car_slot.values()), dtype=np.int64).reshape(-1, 2)
+            self._car_index_cache = (cars, kj[:, 0], kj[:, 1])
+        return self._car_index_cache
 
     # -- outputs ------------------------------------------------------------------------------------------
     def _tensor(self, array: np.ndarray, *trailing: int) -> torch.Tensor:
