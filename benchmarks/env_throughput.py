@@ -1,6 +1,6 @@
-"""Throughput of the POINT environment, four ways, in one run.
+"""Throughput of the POINT environment, four ways, and of the SUMO intersection environment, in one run.
 
-For ``num_envs`` in {64, 256, 1024}:
+POINT, for ``num_envs`` in {64, 256, 1024}:
 
 (a) the raw ``mujoco.rollout`` call on the same model (physics only, no TorchRL),
 (b) :class:`~torchrl_htse.envs.PointEnv` stepped with random actions,
@@ -8,8 +8,14 @@ For ``num_envs`` in {64, 256, 1024}:
 (d) the gymnasium id ``torchrl_htse/Point-v0`` in TorchRL's ``GymEnv`` + ``Collector`` (one copy; the
     usual way to bring a gymnasium task to TorchRL), measured once.
 
-Prints a table and writes ``benchmarks/results/env_throughput.json``. Each figure is the median of
-``--repeats`` timings. Run: ``python benchmarks/env_throughput.py``.
+Intersection (:class:`~torchrl_htse.envs.IntersectionEnv`, all copies in one libsumo simulation), for
+``num_envs`` in {1, 16, 64}: (b) stepped with random actions (episodes reset as they end), (c) inside a
+``Collector`` with the same kind of MLP policy. One SUMO simulation per process, so one env at a time.
+
+Prints a table per section and writes ``benchmarks/results/env_throughput.json`` (POINT under ``rows``,
+the intersection under ``intersection_rows``; a run of one section keeps the other's stored rows).
+Each figure is the median of ``--repeats`` timings. Run: ``python benchmarks/env_throughput.py``, or
+``--sections intersection`` for the intersection only.
 """
 
 from __future__ import annotations
@@ -29,13 +35,17 @@ from torchrl.collectors import Collector
 from torchrl.envs import GymEnv
 from torchrl.modules import MLP, ProbabilisticActor, TanhNormal
 
-from torchrl_htse.envs import PointEnv
+from torchrl_htse.envs import IntersectionEnv, PointEnv
 
 RESULTS = Path(__file__).parent / "results" / "env_throughput.json"
 
 
 def make_policy(env) -> ProbabilisticActor:
-    net = nn.Sequential(MLP(in_features=6, out_features=4, num_cells=[64, 64]), NormalParamExtractor())
+    obs_dim = env.observation_spec["observation"].shape[-1]
+    act_dim = env.action_spec.shape[-1]
+    net = nn.Sequential(
+        MLP(in_features=obs_dim, out_features=2 * act_dim, num_cells=[64, 64]), NormalParamExtractor()
+    )
     return ProbabilisticActor(
         TensorDictModule(net, in_keys=["observation"], out_keys=["loc", "scale"]),
         in_keys=["loc", "scale"],
@@ -67,9 +77,9 @@ def raw_rollout(num_envs: int, steps: int, repeats: int) -> float:
     return median_rate(run, steps * num_envs, repeats)
 
 
-def env_random(num_envs: int, steps: int, repeats: int) -> float:
-    env = PointEnv(num_envs, seed=0)
-    actions = torch.rand(steps, num_envs, 2) * 2 - 1
+def env_random(num_envs: int, steps: int, repeats: int, env_cls=PointEnv) -> float:
+    env = env_cls(num_envs, seed=0)
+    actions = torch.rand(steps, num_envs, env.action_spec.shape[-1]) * 2 - 1
     state = {"td": env.reset()}
 
     def run():
@@ -79,7 +89,9 @@ def env_random(num_envs: int, steps: int, repeats: int) -> float:
             _, td = env.step_and_maybe_reset(td)
         state["td"] = td
 
-    return median_rate(run, steps * num_envs, repeats)
+    rate = median_rate(run, steps * num_envs, repeats)
+    env.close()
+    return rate
 
 
 def collector_rate(env, frames_per_batch: int, batches: int, repeats: int) -> float:
@@ -99,20 +111,11 @@ def collector_rate(env, frames_per_batch: int, batches: int, repeats: int) -> fl
 
     rate = median_rate(run, frames_per_batch * batches, repeats)
     collector.shutdown()
+    env.close(raise_if_closed=False)
     return rate
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--num-envs", type=int, nargs="+", default=[64, 256, 1024])
-    parser.add_argument("--steps", type=int, default=200, help="env steps per timing")
-    parser.add_argument("--repeats", type=int, default=3)
-    parser.add_argument("--gym-frames", type=int, default=2000, help="frames per timing of (d)")
-    parser.add_argument("--out", type=Path, default=RESULTS)
-    args = parser.parse_args()
-    torch.set_num_threads(1)  # mujoco.rollout runs its own threads; torch's would fight them
-    torch.manual_seed(0)
-
+def point_section(args) -> list[dict]:
     gym_rate = collector_rate(GymEnv("torchrl_htse/Point-v0"), args.gym_frames // 4, 4, args.repeats)
     rows = []
     for n in args.num_envs:
@@ -136,14 +139,71 @@ def main() -> None:
             f"{r['num_envs']:>8} | {r['raw_rollout']:>10.0f} | {r['env_random']:>10.0f} | {r['env_collector']:>13.0f} | "
             f"{r['gymenv_collector']:>10.0f} | {r['collector_over_raw']:>5.2f} | {r['collector_over_gymenv']:>6.1f}"
         )
+    return rows
+
+
+def intersection_section(args) -> list[dict]:
+    rows = []
+    for n in args.intersection_num_envs:
+        steps = args.intersection_steps
+        rows.append(
+            {
+                "num_envs": n,
+                "env_random": env_random(n, steps, args.repeats, env_cls=IntersectionEnv),
+                "env_collector": collector_rate(
+                    IntersectionEnv(n, seed=0), max(n * steps // 4, 1), 4, args.repeats
+                ),
+            }
+        )
+    header = f"{'num_envs':>8} | {'(b) env':>10} | {'(c) collector':>13}"
+    print("frames/s, intersection (one libsumo simulation), median of", args.repeats)
+    print(header)
+    print("-" * len(header))
+    for r in rows:
+        print(f"{r['num_envs']:>8} | {r['env_random']:>10.0f} | {r['env_collector']:>13.0f}")
+    return rows
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument(
+        "--sections", nargs="+", choices=["point", "intersection"], default=["point", "intersection"]
+    )
+    parser.add_argument("--num-envs", type=int, nargs="+", default=[64, 256, 1024])
+    parser.add_argument("--steps", type=int, default=200, help="env steps per timing")
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--gym-frames", type=int, default=2000, help="frames per timing of (d)")
+    parser.add_argument("--intersection-num-envs", type=int, nargs="+", default=[1, 16, 64])
+    parser.add_argument(
+        "--intersection-steps", type=int, default=400, help="intersection env steps per timing"
+    )
+    parser.add_argument("--out", type=Path, default=RESULTS)
+    args = parser.parse_args()
+    torch.set_num_threads(1)  # mujoco.rollout runs its own threads; torch's would fight them
+    torch.manual_seed(0)
+
+    payload = {}
+    if args.out.exists():
+        try:
+            payload = json.loads(args.out.read_text())
+        except json.JSONDecodeError:
+            payload = {}
+    if "point" in args.sections:
+        payload["rows"] = point_section(args)
+    if "intersection" in args.sections:
+        payload["intersection_rows"] = intersection_section(args)
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    payload = {
-        "benchmark": "env_throughput",
-        "units": "frames per second",
-        "torch_threads": torch.get_num_threads(),
-        "machine": {"processor": platform.processor() or platform.machine(), "python": platform.python_version()},
-        "rows": rows,
-    }
+    payload.update(
+        {
+            "benchmark": "env_throughput",
+            "units": "frames per second",
+            "torch_threads": torch.get_num_threads(),
+            "machine": {
+                "processor": platform.processor() or platform.machine(),
+                "python": platform.python_version(),
+            },
+        }
+    )
     args.out.write_text(json.dumps(payload, indent=2))
     print(f"wrote {args.out}")
 
