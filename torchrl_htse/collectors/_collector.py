@@ -49,6 +49,10 @@ class PopulationCollector(BaseCollector):
     :meth:`reset_agent` (their changes reach the next batch, worker processes included), and
     :meth:`evaluate`, a deterministic rollout of all agents that returns their trajectories.
 
+    On a machine with few cores, call ``torch.set_num_threads(1)`` in the collecting (and training)
+    process: the small batched matrix products of a vmapped population slow down several-fold when
+    torch's threads compete with the physics threads or other processes.
+
     Args:
         create_env_fn: an environment of batch size ``[N]``, ``[N, E]`` or ``[N * E]`` (reshaped
             agent-major by :func:`as_population_env`), or a callable returning one. With ``num_workers > 1`` it must be a picklable callable (a top-level function or a
