@@ -17,7 +17,13 @@ from torchrl.objectives.value import GAE
 
 from torchrl_htse.collectors import PopulationCollector, PopulationModule, make_population_actor
 from torchrl_htse.envs import POINT_LAYOUT, NavigationEnv, PointEnv
-from torchrl_htse.population import PopulationAdam, PopulationPPO, clip_grad_norm_per_agent, episode_returns
+from torchrl_htse.population import (
+    PopulationAdam,
+    PopulationPPO,
+    clip_grad_norm_per_agent,
+    episode_returns,
+    rollout_returns,
+)
 
 N, E, T = 3, 4, 32
 
@@ -307,7 +313,7 @@ def test_population_learns_open_point():
     def evaluate():
         rollout = collector.evaluate(seed=0)
         mask = rollout["collector", "mask"]
-        returns = (rollout["next", "reward"].squeeze(-1) * mask).sum(-1).squeeze(-1)
+        returns = rollout_returns(rollout).squeeze(-1)
         reached = (rollout["next", "terminated"].squeeze(-1) & mask).any(-1).squeeze(-1)
         return returns, reached
 

@@ -4,13 +4,20 @@
   for N independent agents, with per-agent advantage normalisation, gradient clipping,
   resettable optimiser state and learning statistics.
 * :class:`PopulationAdam` and :func:`clip_grad_norm_per_agent`: the per-agent optimiser pieces.
-* :func:`episode_returns`: per-agent mean return of the episodes in a collected batch.
+* :func:`episode_returns`: per-agent mean return of the episodes in a collected batch;
+  :func:`rollout_returns`: the return of each trajectory of an evaluation rollout.
 """
 
 from __future__ import annotations
 
 from ._optim import PopulationAdam, clip_grad_norm_per_agent
 from ._ppo import PopulationPPO
-from ._stats import episode_returns
+from ._stats import episode_returns, rollout_returns
 
-__all__ = ["PopulationAdam", "PopulationPPO", "clip_grad_norm_per_agent", "episode_returns"]
+__all__ = [
+    "PopulationAdam",
+    "PopulationPPO",
+    "clip_grad_norm_per_agent",
+    "episode_returns",
+    "rollout_returns",
+]

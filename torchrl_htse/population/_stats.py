@@ -7,7 +7,7 @@ from tensordict import TensorDictBase
 
 from torchrl_htse._keys import DONE, NEXT, REWARD
 
-__all__ = ["episode_returns"]
+__all__ = ["episode_returns", "rollout_returns"]
 
 
 @torch.no_grad()
@@ -77,3 +77,37 @@ def episode_returns(
     out = total / count.clamp(min=1)
     out[count == 0] = float("nan")
     return out.to(torch.float32)
+
+
+@torch.no_grad()
+def rollout_returns(
+    rollout: TensorDictBase, *, reward_key=(NEXT, REWARD), mask_key=("collector", "mask")
+) -> torch.Tensor:
+    """Undiscounted return of each trajectory of an evaluation rollout ``[N, E, T]``.
+
+    Sums the rewards over the valid steps (``mask_key``, as written by
+    :meth:`~torchrl_htse.collectors.PopulationCollector.evaluate`; every step if absent).
+
+    Returns:
+        A tensor of shape ``[N, E]``.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> mask = (torch.arange(5) < 3).expand(2, 1, 5)  # the first 3 steps are valid
+        >>> rollout = TensorDict(
+        ...     {"next": {"reward": torch.ones(2, 1, 5, 1)}, "collector": {"mask": mask}}, batch_size=[2, 1, 5]
+        ... )
+        >>> rollout_returns(rollout).tolist()
+        [[3.0], [3.0]]
+    """
+    reward = rollout.get(reward_key)
+    if reward.shape == (*rollout.batch_size, 1):
+        reward = reward.squeeze(-1)
+    if reward.shape != rollout.batch_size:
+        raise ValueError(
+            f"rollout: entry {reward_key} has shape {list(reward.shape)}, expected [..., 1] per step."
+        )
+    if mask_key in rollout.keys(include_nested=True):
+        reward = torch.where(rollout.get(mask_key), reward, torch.zeros_like(reward))
+    return reward.sum(-1)
