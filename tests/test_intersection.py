@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import collections
 import functools
+import gc
 import importlib.util
 import subprocess
 import sys
@@ -24,9 +25,12 @@ from torchrl_htse.envs import (
     CrossingTraffic,
     IntersectionEnv,
     SumoSimulationError,
+    WaitDriver,
     intersection_style_class,
+    plot_intersection_speeds,
+    plot_intersection_style,
+    scripted_rollout,
 )
-from torchrl_htse.envs._intersection_scripted import WaitDriver, scripted_rollout
 from torchrl_htse.envs._sumo_network import DEFAULT_NET_FILE, DEFAULT_ROUTE_FILE, IntersectionTemplate
 
 LATE = CrossingTraffic(cars=2, first_arrival=(6.5, 9.0))  # always safe to rush ahead of it
@@ -320,6 +324,15 @@ def test_close_always_releases_sumo_and_can_restart():
         env.close(raise_if_closed=False)
 
 
+def test_an_env_dropped_without_close_does_not_block_the_next():
+    env = IntersectionEnv(2, seed=0)
+    env.reset()
+    del env
+    gc.collect()
+    with IntersectionEnv(3, seed=0) as other:
+        assert other.reset()["position"].shape == (3, 2)
+
+
 def test_sumo_error_names_the_simulation_state_and_close_still_releases():
     env = IntersectionEnv(3, seed=0)
     try:
@@ -423,7 +436,7 @@ def test_committed_network_is_what_netconvert_makes():
 # -- parallel workers -----------------------------------------------------------------------------------------
 def test_parallel_env_with_a_plain_callable():
     """Each worker process runs its own SUMO; the parent never starts one."""
-    env = ParallelEnv(2, functools.partial(IntersectionEnv, 3, traffic=LATE), mp_start_method="spawn")
+    env = ParallelEnv(2, functools.partial(IntersectionEnv, 3, traffic=LATE))
     try:
         env.set_seed(0)
         td = env.rollout(5)
@@ -433,3 +446,21 @@ def test_parallel_env_with_a_plain_callable():
         assert not torch.allclose(traffic[0], traffic[1]), "workers are seeded differently"
     finally:
         env.close()
+
+
+# -- figures ------------------------------------------------------------------------------------------------
+def test_figures_of_a_rollout():
+    with IntersectionEnv(3, traffic=CrossingTraffic(cars=2, first_arrival=(5.0, 9.0)), seed=0) as env:
+        td = scripted_rollout(env, "wait")
+    fig = plot_intersection_speeds(td)
+    ax = fig.axes[0]
+    assert [line.get_label() for line in ax.lines] == ["wait"] * 3
+    episode_end = first_done(td)
+    for line, end in zip(ax.lines, episode_end.tolist()):
+        assert len(line.get_xdata()) == end + 2, "reset state plus the steps up to the first done"
+    fig = plot_intersection_style(td[0])
+    assert fig._suptitle.get_text() == "wait"
+    distance_axes = fig.axes[1]
+    assert len(distance_axes.lines) == 1 + 2, "the ego and each crossing car"
+    with pytest.raises(ValueError, match="trajectory"):
+        plot_intersection_style(td)

@@ -4,7 +4,9 @@
   ``mujoco.rollout`` call per step for the whole batch; they differ only in their
   :class:`NavigationLayout`.
 * :class:`IntersectionEnv`: the intersection driving task on SUMO (libsumo), many intersections in
-  one simulation; :func:`intersection_style_class` tells its driving styles apart.
+  one simulation; :func:`intersection_style_class` tells its driving styles apart,
+  :func:`scripted_rollout` drives it with a blind rush or a :class:`WaitDriver`, and
+  :func:`plot_intersection_speeds` / :func:`plot_intersection_style` draw it (paper Fig. 3c, Fig. 5).
 * gymnasium ids ``torchrl_htse/Point-v0`` and ``torchrl_htse/Maze-v0`` for a single copy, registered
   on import of this module.
 """
@@ -13,6 +15,8 @@ from __future__ import annotations
 
 from ._gym import NavigationGymEnv, register_gymnasium_envs
 from ._intersection import IntersectionEnv
+from ._intersection_plots import plot_intersection_speeds, plot_intersection_style
+from ._intersection_scripted import WaitDriver, scripted_rollout
 from ._intersection_styles import INTERSECTION_STYLES
 from ._intersection_styles import style_class as intersection_style_class
 from ._intersection_traffic import CrossingTraffic
@@ -44,12 +48,16 @@ __all__ = [
     "PointEnv",
     "PointMassSimulator",
     "SumoSimulationError",
+    "WaitDriver",
     "horizontal_wall_with_gaps",
     "intersection_style_class",
     "maze_gaps",
     "maze_route_class",
     "navigation_reward",
+    "plot_intersection_speeds",
+    "plot_intersection_style",
     "point_route_class",
     "register_gymnasium_envs",
+    "scripted_rollout",
     "waypoint_rollout",
 ]
