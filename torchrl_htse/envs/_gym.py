@@ -48,7 +48,7 @@ class NavigationGymEnv(gym.Env):
         self,
         layout: NavigationLayout | str,
         *,
-        frame_skip: int = 5,
+        frame_skip: int = 2,
         max_speed: float = 1.0,
         reward: str = "squared_distance",
         terminate_on_goal: bool = True,

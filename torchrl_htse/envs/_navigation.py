@@ -47,7 +47,7 @@ class NavigationEnv(EnvBase):
         num_envs: number of copies, an int or a batch shape such as ``(agents, envs_per_agent)``.
 
     Keyword Args:
-        frame_skip: physics steps (0.01 s each) per environment step. Default: 5.
+        frame_skip: physics steps (0.025 s each) per environment step. Default: 2 (dt = 0.05 s).
         max_speed: speed in m/s of a full action along one axis. Default: 1.0.
         reward: ``"squared_distance"`` (default) or ``"distance"``.
         terminate_on_goal: end the episode when the goal is reached. Default: True.
@@ -72,7 +72,7 @@ class NavigationEnv(EnvBase):
         layout: NavigationLayout,
         num_envs: int | Sequence[int] = 1,
         *,
-        frame_skip: int = 5,
+        frame_skip: int = 2,
         max_speed: float = 1.0,
         reward: str = "squared_distance",
         terminate_on_goal: bool = True,

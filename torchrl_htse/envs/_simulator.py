@@ -57,7 +57,7 @@ class PointMassSimulator:
     Args:
         layout: the task layout.
         num_envs: number of independent copies.
-        frame_skip: physics steps per environment step (``dt = frame_skip * 0.01`` s).
+        frame_skip: physics steps per environment step (``dt = frame_skip * 0.025`` s).
         max_speed: speed (m/s) commanded by an action of norm 1 along an axis.
         reward: ``"squared_distance"`` (paper, default) or ``"distance"``.
         nthread: threads of the native rollout; ``None`` picks :func:`default_nthread`.
@@ -76,7 +76,7 @@ class PointMassSimulator:
         layout: NavigationLayout,
         num_envs: int,
         *,
-        frame_skip: int = 5,
+        frame_skip: int = 2,
         max_speed: float = 1.0,
         reward: str = "squared_distance",
         nthread: int | None = None,
