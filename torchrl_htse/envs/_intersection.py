@@ -174,11 +174,12 @@ class IntersectionEnv(EnvBase):
         if abs(ego_lane.direction[0] - 1.0) > 1e-6:
             raise ValueError("net_file: the ego's start lane must point along +x (west to east)")
         self.lane_y = float(ego_lane.start[1])
-        half = self.ego_type.length / 2
-        lo, hi = (
-            ego_lane.start[0] + half + self.ego_type.length / 2,
-            ego_lane.start[0] + ego_lane.length - half,
-        )
+        for route in (SOUTH_ROUTE, NORTH_ROUTE):
+            if abs(abs(self._lanes[route].direction[1]) - 1.0) > 1e-6:
+                raise ValueError(f"net_file: the start lane of route {route!r} must run north-south")
+        # the whole ego on its start lane, its front before the junction
+        lo = ego_lane.start[0] + self.ego_type.length
+        hi = ego_lane.start[0] + ego_lane.length - self.ego_type.length / 2
         if not (isinstance(start_x, int | float) and lo <= start_x <= hi):
             raise ValueError(
                 f"start_x must lie on the ego's start lane, in [{lo:.1f}, {hi:.1f}] m, got {start_x!r}"

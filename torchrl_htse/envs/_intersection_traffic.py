@@ -37,7 +37,7 @@ class CrossingTraffic:
     """
 
     cars: int = 2
-    first_arrival: tuple[float, float] = (4.0, 9.0)
+    first_arrival: tuple[float, float] = (4.0, 8.0)
     headway: tuple[float, float] = (1.5, 4.0)
     directions: str = "both"
 
