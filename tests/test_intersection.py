@@ -156,10 +156,14 @@ def test_reward_is_scaled_squared_distance_plus_collision_penalty():
 def test_goal_terminates_and_step_limit_truncates():
     with IntersectionEnv(2, traffic=NONE, max_steps=300, seed=0) as env:
         td = env.rollout(300, constant(1.0))
-    assert td.shape[-1] == 86  # full throttle reaches the goal after 8.6 s
-    last = td["next"][:, -1]
-    assert last["terminated"].all() and not last["truncated"].any() and not last["collision"].any()
-    assert (last["position"][:, 0] >= 40).all() and (td["next", "position"][:, -2, 0] < 40).all()
+        assert td.shape[-1] == 86  # full throttle reaches the goal after 8.6 s
+        last = td["next"][:, -1]
+        assert last["terminated"].all() and not last["truncated"].any() and not last["collision"].any()
+        assert (last["position"][:, 0] >= 40).all() and (td["next", "position"][:, -2, 0] < 40).all()
+        again = env.reset()  # back from past the junction to the start
+        assert (again["position"][:, 0] == -50).all() and (again["speed"] == 0.5).all()
+        nxt = env.step(again.set("action", torch.ones(2, 1)))["next"]
+        torch.testing.assert_close(nxt["position"][:, 0], torch.full((2,), -50 + 0.08))
     with IntersectionEnv(2, traffic=NONE, max_steps=25, seed=0) as env:
         td = env.rollout(100, constant(-1.0))
     assert td.shape[-1] == 25
@@ -410,6 +414,9 @@ def test_malformed_action_is_refused():
     with IntersectionEnv(3, seed=0) as env:
         td = env.reset().set("action", torch.zeros(3, 2))
         with pytest.raises((ValueError, RuntimeError), match="action"):
+            env.step(td)
+        td = env.reset().set("action", torch.tensor([[0.0], [float("nan")], [1.0]]))
+        with pytest.raises(ValueError, match=r"action must be finite.*\[1\]"):
             env.step(td)
 
 

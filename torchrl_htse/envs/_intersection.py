@@ -429,7 +429,12 @@ class IntersectionEnv(EnvBase):
         action = tensordict.get(K.ACTION)
         if action.shape != (*self.batch_size, 1):
             raise ValueError(f"action must have shape {(*self.batch_size, 1)}, got {tuple(action.shape)}")
-        a = action.detach().reshape(self._num).cpu().double().numpy().clip(-1.0, 1.0)
+        a = action.detach().reshape(self._num).cpu().double().numpy()
+        if not np.isfinite(a).all():
+            raise ValueError(
+                f"action must be finite, got non-finite values in copies {np.flatnonzero(~np.isfinite(a)).tolist()}"
+            )
+        a = a.clip(-1.0, 1.0)
         accel = np.where(a >= 0, a * self.ego_type.accel, a * self.ego_type.decel)
         target = np.clip(self._ego_speed + accel * self.step_length, 0.0, self.ego_type.max_speed)
         half_ego, half_car = self.ego_type.length / 2, self.car_type.length / 2
