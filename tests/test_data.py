@@ -302,3 +302,79 @@ def test_novelty_policy_covers_more_than_random_and_passes_the_wall_both_ways():
     assert coverage(dataset.positions()) > coverage(random) + 0.15
     routes = torch.bincount(point_route_class(episodes), minlength=3)
     assert routes[1] > 0 and routes[2] > 0  # above and below the wall
+
+
+def _scripted_point_routes(num: int, seed: int) -> tuple[TensorDict, torch.Tensor]:
+    """POINT episodes steered round the wall, even rows above (class 1), odd rows below (class 2), noisy."""
+    generator = torch.Generator().manual_seed(seed)
+    side = (torch.arange(num) % 2).float() * 2 - 1
+    height = side * (0.7 + 0.1 * torch.rand(num, generator=generator))
+    waypoints = torch.stack(
+        [
+            torch.stack([torch.full((num,), -0.5), height], -1),
+            torch.stack([0.5 + 0.1 * torch.rand(num, generator=generator), height], -1),
+            torch.tensor([0.7, 0.0]).expand(num, 2),
+        ],
+        1,
+    )
+    return waypoint_rollout(PointEnv(num, seed=seed), waypoints, 200), torch.where(side > 0, 1, 2)
+
+
+@pytest.mark.slow
+def test_embedding_model_on_scripted_point_routes():
+    """Fit on windows of scripted POINT routes; embeddings separate the routes, clones drive them (~30 s)."""
+    from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+    from torchrl_htse.collectors import make_population_actor
+    from torchrl_htse.data._windows import window_starts
+    from torchrl_htse.envs import point_route_class
+
+    def windows_and_labels(rollout, route):
+        rows, starts = window_starts(rollout["next", "done"].squeeze(-1), 30, 10)
+        return trajectory_windows(rollout, 30, stride=10), route[rows], starts
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        train, train_route, train_starts = windows_and_labels(*_scripted_point_routes(256, seed=0))
+        test_episodes, test_episode_route = _scripted_point_routes(32, seed=1)
+        test, test_route, test_starts = windows_and_labels(test_episodes, test_episode_route)
+        vae = TrajectoryVAE.from_dims(6, hidden_size=32)
+        actor = ZConditionedActor(
+            6, 2, activation_class=torch.nn.ReLU
+        )  # ReLU clones the saturated actions closer
+        loss = TrajectoryEmbeddingLoss(vae, actor)
+        optimizer = torch.optim.Adam(loss.parameters(), lr=3e-3)
+        for _ in range(1000):
+            out = loss(train[torch.randint(0, train.shape[0], (64,))])
+            total = out["loss_reconstruction"] + out["loss_kl"] + out["loss_contrastive"] + out["loss_bc"]
+            optimizer.zero_grad()
+            total.backward()
+            optimizer.step()
+
+        with torch.no_grad():
+            z_train, z_test = vae.embed(train), vae.embed(test)
+            nearest = train_route[torch.cdist(z_test, z_train).argmin(1)]
+            assert (nearest == test_route).float().mean() >= 0.95
+            # Windows from the same phase of the episode (here the first ones) cluster by route.
+            first, first_train = test_starts == 0, train_starts == 0
+            centroids = torch.stack([z_train[first_train & (train_route == k)].mean(0) for k in (1, 2)])
+            nearest_centroid = torch.cdist(z_test[first], centroids).argmin(1) + 1
+            assert (nearest_centroid == test_route[first]).float().mean() >= 0.95
+            observation = test[_keys.OBSERVATION]
+            decoded = vae.decoder.rollout(z_test, observation[:, 0], 30)
+            predict_s0 = (observation[:, 1:] - observation[:, :1]).pow(2).mean()
+            assert (decoded - observation[:, 1:]).pow(2).mean() < 0.2 * predict_s0
+
+            # Each held-out episode's first window gives z; a population of fixed-z clones drives POINT.
+            agents = [actor.clone_with_fixed_z(z) for z in z_test[first]]
+            population = make_population_actor(
+                [agent.module[0] for agent in agents], agents[0].spec["action"]
+            )
+            env = PointEnv((len(agents), 1), seed=1)
+            with set_exploration_type(ExplorationType.DETERMINISTIC):
+                rollout = env.rollout(80, population, break_when_any_done=False)
+            routes = point_route_class(rollout["next", _keys.POSITION]).squeeze(1)
+            assert (routes == test_route[first]).float().mean() >= 0.8
+    finally:
+        torch.set_num_threads(threads)
