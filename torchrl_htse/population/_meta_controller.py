@@ -1,0 +1,240 @@
+"""The HTSE meta controller (paper Sec. III-B, Fig. 2): initialise agents from sampled z, select with a DPP, mutate."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import torch
+from tensordict import TensorDictBase
+
+from torchrl_htse._keys import NEXT, OBSERVATION, POSITION
+from torchrl_htse.collectors import PopulationCollector
+from torchrl_htse.dpp import select
+from torchrl_htse.modules import TrajectoryVAE, ZConditionedActor
+
+from ._ppo import PopulationPPO
+from ._stats import rollout_returns
+
+_MASK = ("collector", "mask")
+
+
+def evaluation_states(rollout: TensorDictBase, observation_key=OBSERVATION) -> tuple[torch.Tensor, torch.Tensor]:
+    """States ``s_0..s_L`` of each agent's first evaluation episode, padded after its end.
+
+    Args:
+        rollout: an evaluation rollout ``[N, E, T]`` (one env per agent is used: ``E`` index 0), with the
+            ``("collector", "mask")`` entry of :meth:`PopulationCollector.evaluate`.
+
+    Returns:
+        ``(states [N, T + 1, F], lengths [N])``: ``states[i, :lengths[i]]`` is the episode, and the steps after it
+        repeat its last state (an agent that finished stays where it ended).
+
+    Examples:
+        >>> from tensordict import TensorDict
+        >>> obs = torch.arange(4.0).view(1, 1, 4, 1)
+        >>> mask = torch.tensor([True, True, False, False]).view(1, 1, 4)
+        >>> td = TensorDict({"observation": obs, ("next", "observation"): obs + 1, ("collector", "mask"): mask}, [1, 1, 4])
+        >>> states, lengths = evaluation_states(td)
+        >>> states[0, :, 0].tolist(), lengths.tolist()
+        ([0.0, 1.0, 2.0, 2.0, 2.0], [3])
+    """
+    rollout = rollout[:, 0] if rollout.batch_dims == 3 else rollout
+    obs = rollout.get(observation_key)  # [N, T, F]
+    next_obs = rollout.get((NEXT, observation_key))
+    n, t = rollout.batch_size
+    mask = rollout.get(_MASK) if _MASK in rollout.keys(include_nested=True) else torch.ones(n, t, dtype=torch.bool)
+    steps = mask.sum(-1)  # valid transitions per agent
+    if (steps < 1).any():
+        raise ValueError("rollout: every agent needs at least one valid step in ('collector', 'mask')")
+    states = torch.cat([obs, next_obs[:, -1:]], 1)  # [N, T + 1, F]
+    last = next_obs[torch.arange(n), steps - 1]  # state after the last valid transition
+    states[torch.arange(n), steps] = last
+    lengths = steps + 1
+    after = torch.arange(t + 1)[None] >= lengths[:, None]
+    states = torch.where(after[..., None], last[:, None], states)
+    return states, lengths
+
+
+def trajectory_embedding(vae: TrajectoryVAE, states: torch.Tensor, window: int) -> torch.Tensor:
+    """Unit-length embedding of whole trajectories ``[N, L, F]`` from the VAE's windows of ``window + 1`` states.
+
+    The trajectory is cut into consecutive windows ``s_0..s_T, s_T..s_2T, ...`` (the last one padded by
+    repeating the final state), each embedded by the encoder mean; their concatenation, normalised to unit
+    length, is the embedding used by selection. Cosine similarity of two such vectors compares the
+    trajectories segment by segment, so order and timing count, as in the paper's trajectory distance.
+
+    Examples:
+        >>> vae = TrajectoryVAE.from_dims(observation_dim=6, hidden_size=8)
+        >>> e = trajectory_embedding(vae, torch.randn(3, 201, 6), window=50)
+        >>> e.shape, torch.allclose(e.norm(dim=-1), torch.ones(3))
+        (torch.Size([3, 32]), True)
+    """
+    n, length, f = states.shape
+    if not isinstance(window, int) or window < 1:
+        raise ValueError(f"window must be a positive int, got {window!r}")
+    num_windows = max(1, math.ceil((length - 1) / window))
+    padded_length = num_windows * window + 1
+    if padded_length > length:
+        states = torch.cat([states, states[:, -1:].expand(n, padded_length - length, f)], 1)
+    starts = torch.arange(num_windows) * window
+    index = starts[:, None] + torch.arange(window + 1)[None]  # [W, T + 1]
+    windows = states[:, index]  # [N, W, T + 1, F]
+    with torch.no_grad():
+        z = vae.embed(windows.reshape(n * num_windows, window + 1, f))
+    return torch.nn.functional.normalize(z.reshape(n, -1), dim=-1)
+
+
+@dataclass
+class SelectionEvent:
+    """One selection-and-mutation step, as recorded in the run directory."""
+
+    iteration: int
+    kept: list[int]
+    mutated: list[int]
+    returns: list[float]
+    embeddings: list[list[float]]
+    route_classes: list[int] | None
+    log_det: float
+    new_z: dict[int, list[float]] = field(default_factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        out = asdict(self)
+        out["new_z"] = {str(k): v for k, v in self.new_z.items()}
+        return out
+
+
+class MetaController:
+    """Initialises, selects and mutates the population of HTSE (paper Sec. III-B, Fig. 2).
+
+    * :meth:`initialize`: samples ``z_1..z_N ~ N(0, I)`` and makes agent ``i`` the z-aligned policy with
+      ``z_i`` fixed (the weights of ``pi_psi`` are copied, :meth:`ZConditionedActor.clone_with_fixed_z`).
+    * :meth:`select_and_mutate`: rolls every agent out deterministically, embeds the trajectories
+      (:func:`trajectory_embedding`), keeps ``num_keep`` agents chosen by DPP greedy MAP inference over
+      (return, embedding) with :func:`torchrl_htse.dpp.select`, Eq. (6)-(9), and mutates the others: new
+      ``z``, actor re-initialised from the z-aligned policy, critic and optimiser state reset.
+    * :meth:`step`: call once per training iteration; selects every ``interval`` iterations.
+
+    Args:
+        z_actor: the trained z-aligned policy pi_psi(s, z).
+        vae: the trained trajectory VAE (its encoder mean embeds trajectories).
+        collector: the population collector (its agents are replaced in place).
+        ppo: the population PPO learner (critic and optimiser state are reset for mutated agents).
+
+    Keyword Args:
+        num_keep: ``K``, agents kept at each selection (paper: N / 2).
+        interval: ``M``, iterations between selections (paper: 50 POINT, 100 MAZE).
+        theta: DPP quality-diversity trade-off in ``[0, 1)`` (paper: 0.5).
+        window: the VAE's window ``T`` (paper: 50).
+        route_class: optional map from positions ``[N, T, 2]`` to route classes, recorded in the events.
+        eval_seed: seed of the evaluation rollouts (the same starts at every selection).
+        generator: random generator of the ``z`` samples.
+    """
+
+    def __init__(
+        self,
+        z_actor: ZConditionedActor,
+        vae: TrajectoryVAE,
+        collector: PopulationCollector,
+        ppo: PopulationPPO,
+        *,
+        num_keep: int,
+        interval: int,
+        theta: float = 0.5,
+        window: int = 50,
+        route_class: Callable[[torch.Tensor], torch.Tensor] | None = None,
+        eval_seed: int = 0,
+        generator: torch.Generator | None = None,
+    ) -> None:
+        n = collector.num_agents
+        if ppo.num_agents != n:
+            raise ValueError(f"ppo: trains {ppo.num_agents} agents, the collector holds {n}; they must match")
+        if not isinstance(num_keep, int) or not 1 <= num_keep <= n:
+            raise ValueError(f"num_keep must be an int in [1, {n}], got {num_keep!r}")
+        if not isinstance(interval, int) or interval < 1:
+            raise ValueError(f"interval must be a positive int, got {interval!r}")
+        if not 0 <= theta < 1:
+            raise ValueError(f"theta must be in [0, 1), got {theta!r}")
+        self.z_actor = z_actor
+        self.vae = vae
+        self.collector = collector
+        self.ppo = ppo
+        self.num_agents = n
+        self.num_keep = num_keep
+        self.interval = interval
+        self.theta = float(theta)
+        self.window = window
+        self.route_class = route_class
+        self.eval_seed = eval_seed
+        self.generator = generator if generator is not None else torch.Generator().manual_seed(0)
+        self.z = torch.zeros(n, z_actor.z_dim)
+        self.events: list[SelectionEvent] = []
+
+    def sample_z(self, count: int) -> torch.Tensor:
+        """``count`` codes ``z ~ N(0, I)`` from the controller's generator."""
+        return torch.randn(count, self.z_actor.z_dim, generator=self.generator)
+
+    def assign(self, agent: int, z: torch.Tensor) -> None:
+        """Make ``agent`` the z-aligned policy with ``z`` fixed, with a fresh critic and optimiser state."""
+        self.z[agent] = z
+        self.collector.set_agent(agent, self.z_actor.clone_with_fixed_z(z))
+        self.ppo.reset_agent(agent)
+
+    def initialize(self) -> torch.Tensor:
+        """Give every agent its own ``z_i ~ N(0, I)``; returns the codes ``[N, d]``."""
+        for agent, z in enumerate(self.sample_z(self.num_agents)):
+            self.assign(agent, z)
+        return self.z.clone()
+
+    def evaluate(self) -> tuple[TensorDictBase, torch.Tensor]:
+        """Deterministic rollout of every agent and its return ``[N]``."""
+        rollout = self.collector.evaluate(seed=self.eval_seed)
+        return rollout, rollout_returns(rollout)[:, 0]
+
+    def select_and_mutate(self, iteration: int) -> SelectionEvent:
+        """One selection (Eq. (6)-(9)) and mutation of the ``N - K`` agents not chosen."""
+        rollout, returns = self.evaluate()
+        states, lengths = evaluation_states(rollout, self.z_actor.observation_key)
+        embedding = trajectory_embedding(self.vae, states, self.window)
+        result = select(returns, embedding, self.num_keep, self.theta)
+        kept = sorted(result.index.tolist())
+        mutated = [i for i in range(self.num_agents) if i not in set(kept)]
+        routes = None
+        if self.route_class is not None:
+            positions = rollout[:, 0].get((NEXT, POSITION))
+            routes = self.route_class(positions).tolist()
+        new_z = self.sample_z(len(mutated))
+        for agent, z in zip(mutated, new_z):
+            self.assign(agent, z)
+        event = SelectionEvent(
+            iteration=iteration,
+            kept=kept,
+            mutated=mutated,
+            returns=returns.tolist(),
+            embeddings=embedding.tolist(),
+            route_classes=routes,
+            log_det=float(result.log_det),
+            new_z={agent: z.tolist() for agent, z in zip(mutated, new_z)},
+        )
+        self.events.append(event)
+        return event
+
+    def step(self, iteration: int) -> SelectionEvent | None:
+        """Select and mutate when ``iteration`` (1-based count of finished iterations) is a multiple of ``interval``."""
+        if iteration > 0 and iteration % self.interval == 0:
+            return self.select_and_mutate(iteration)
+        return None
+
+    def state_dict(self) -> dict[str, Any]:
+        """Codes, generator state and selection history, for checkpoints."""
+        return {"z": self.z.clone(), "generator": self.generator.get_state(), "events": [e.to_dict() for e in self.events]}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restore what :meth:`state_dict` saved (the agents' weights are restored with the collector's policy)."""
+        self.z.copy_(state["z"])
+        self.generator.set_state(state["generator"])
+        self.events = [
+            SelectionEvent(**{**e, "new_z": {int(k): v for k, v in e["new_z"].items()}}) for e in state["events"]
+        ]
