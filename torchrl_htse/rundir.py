@@ -84,15 +84,17 @@ class RunDirectory:
         self.path.mkdir(parents=True, exist_ok=True)
         self.checkpoints = self.path / "checkpoints"
         self.figures = self.path / "figures"
-        self._metric_fields: list[str] | None = self._existing_fields()
+        self._fields: dict[str, list[str] | None] = {}
 
-    def _existing_fields(self) -> list[str] | None:
-        csv_path = self.path / "metrics.csv"
-        if not csv_path.exists():
-            return None
-        with open(csv_path, newline="") as f:
-            header = next(csv.reader(f), None)
-        return header
+    def _header(self, file: str) -> list[str] | None:
+        if file not in self._fields:
+            csv_path = self.path / file
+            header = None
+            if csv_path.exists():
+                with open(csv_path, newline="") as f:
+                    header = next(csv.reader(f), None)
+            self._fields[file] = header
+        return self._fields[file]
 
     def write_config(self, config: Any) -> Path:
         """Write a dataclass or mapping as ``config.json``."""
@@ -102,20 +104,21 @@ class RunDirectory:
         """Write ``payload`` as JSON to ``name`` inside the run directory."""
         return atomic_write_bytes(self.path / name, json.dumps(_jsonable(payload), indent=2).encode())
 
-    def log(self, metrics: Mapping[str, float | int | str]) -> None:
-        """Append one row to ``metrics.csv``; the first row fixes the columns, later rows may omit some."""
+    def log(self, metrics: Mapping[str, float | int | str], *, file: str = "metrics.csv") -> None:
+        """Append one row to the CSV ``file``; its first row fixes the columns, later rows may omit some."""
         row = {k: (v.item() if isinstance(v, torch.Tensor) else v) for k, v in metrics.items()}
-        csv_path = self.path / "metrics.csv"
-        if self._metric_fields is None:
-            self._metric_fields = list(row)
+        csv_path = self.path / file
+        header = self._header(file)
+        if header is None:
+            header = self._fields[file] = list(row)
             buffer = io.StringIO()
-            csv.writer(buffer).writerow(self._metric_fields)
+            csv.writer(buffer).writerow(header)
             atomic_write_bytes(csv_path, buffer.getvalue().encode())
-        unknown = set(row) - set(self._metric_fields)
+        unknown = set(row) - set(header)
         if unknown:
-            raise ValueError(f"metrics has keys not in the CSV header {self._metric_fields}: {sorted(unknown)}")
+            raise ValueError(f"metrics has keys not in the CSV header of {file} {header}: {sorted(unknown)}")
         with open(csv_path, "a", newline="") as f:
-            csv.DictWriter(f, fieldnames=self._metric_fields).writerow(row)
+            csv.DictWriter(f, fieldnames=header).writerow(row)
 
     def save_checkpoint(self, state: Mapping[str, Any], name: str = "last.pt") -> Path:
         """``torch.save`` a state dict atomically to ``checkpoints/name``."""
@@ -132,3 +135,32 @@ class RunDirectory:
         """Where a figure called ``name`` goes (``figures/name``)."""
         self.figures.mkdir(exist_ok=True)
         return self.figures / name
+
+
+def truncate_rows(path: str | Path, column: str, max_value: float) -> int:
+    """Drop the rows of a CSV whose ``column`` exceeds ``max_value`` (e.g. rows logged after the checkpoint a
+    run resumes from); returns how many were dropped. Rewrites the file atomically.
+
+    Examples:
+        >>> import tempfile
+        >>> p = Path(tempfile.mkdtemp()) / "m.csv"
+        >>> _ = p.write_text("iteration,x\\n1,a\\n2,b\\n3,c\\n")
+        >>> truncate_rows(p, "iteration", 2), p.read_text().splitlines()
+        (1, ['iteration,x', '1,a', '2,b'])
+    """
+    path = Path(path)
+    if not path.exists():
+        return 0
+    with open(path, newline="") as f:
+        rows = list(csv.reader(f))
+    if not rows:
+        return 0
+    header, body = rows[0], rows[1:]
+    if column not in header:
+        raise ValueError(f"column {column!r} is not in the header of {path.name}: {header}")
+    i = header.index(column)
+    kept = [r for r in body if r[i] == "" or float(r[i]) <= max_value]
+    buffer = io.StringIO()
+    csv.writer(buffer).writerows([header, *kept])
+    atomic_write_bytes(path, buffer.getvalue().encode())
+    return len(body) - len(kept)

@@ -1,0 +1,69 @@
+"""The stages of HTSE before and around population training (paper Sec. III, Fig. 1-2)."""
+
+from __future__ import annotations
+
+import torch
+
+from torchrl_htse.data import NoveltySearchPolicy, TrajectoryDataset
+from torchrl_htse.modules import TrajectoryVAE, ZConditionedActor
+from torchrl_htse.objectives import TrajectoryEmbeddingLoss
+
+from ._config import HTSEConfig
+from ._factories import make_task_env
+from ._run import RecipeRun
+
+
+def collect_trajectory_dataset(cfg: HTSEConfig, run: RecipeRun) -> TrajectoryDataset:
+    """Stage 1: the novelty-seeking data policy fills a trajectory dataset (paper Sec. III-A).
+
+    Rolls out :class:`~torchrl_htse.data.NoveltySearchPolicy` on ``cfg.data_envs`` copies of the task until
+    ``cfg.data_frames`` frames, logging each step to ``data.csv``.
+    """
+    env = make_task_env(cfg.env, cfg.data_envs, seed=cfg.seed + 2)
+    dataset = TrajectoryDataset(window=cfg.window, capacity=cfg.dataset_capacity, batch_size=cfg.embedding_batch)
+    policy = NoveltySearchPolicy(env, dataset, rollout_steps=env.max_steps)
+    frames = 0
+    bar = run.progress(0, cfg.data_frames, "1/3 data policy")
+    step = 0
+    while frames < cfg.data_frames:
+        stats = policy.step()
+        frames += int(stats["frames"])
+        step += 1
+        bar.update(int(stats["frames"]))
+        bar.set_postfix(windows=len(dataset))
+        run.log(step, {k: v for k, v in stats.items() if isinstance(v, int | float)}, file="data.csv")
+    bar.close()
+    env.close()
+    return dataset
+
+
+def fit_embedding_model(cfg: HTSEConfig, dataset: TrajectoryDataset, run: RecipeRun) -> tuple[TrajectoryVAE, ZConditionedActor]:
+    """Stage 2: train the trajectory VAE and the z-aligned policy on the dataset, Eq. (5).
+
+    Minimises reconstruction + KL + alpha * contrastive (Eq. (2)) + BC (Eq. (3)) with Adam for
+    ``cfg.embedding_steps`` steps of ``cfg.embedding_batch`` windows; logs to ``embedding.csv``.
+    """
+    sample = dataset.sample(3)
+    observation_dim = sample["observation"].shape[-1]
+    action_dim = sample["action"].shape[-1]
+    vae = TrajectoryVAE.from_dims(observation_dim, z_dim=cfg.z_dim, hidden_size=cfg.embedding_hidden)
+    z_actor = ZConditionedActor(observation_dim, action_dim, z_dim=cfg.z_dim, return_log_prob=True)
+    loss = TrajectoryEmbeddingLoss(vae, z_actor, contrastive_coef=cfg.alpha, temperature=cfg.temperature)
+    optimizer = torch.optim.Adam(loss.parameters(), lr=cfg.embedding_lr)
+    bar = run.progress(0, cfg.embedding_steps, "2/3 embedding model")
+    for step in range(1, cfg.embedding_steps + 1):
+        out = loss(dataset.sample(cfg.embedding_batch))
+        terms = {k: out[k] for k in out.keys() if k.startswith("loss_")}
+        total = sum(terms.values())
+        optimizer.zero_grad()
+        total.backward()
+        torch.nn.utils.clip_grad_norm_(loss.parameters(), 10.0)
+        optimizer.step()
+        bar.update(1)
+        if step % 25 == 0 or step == cfg.embedding_steps:
+            row = {f"embedding/{k}": v.item() for k, v in terms.items()}
+            row["embedding/loss"] = total.item()
+            bar.set_postfix(loss=f"{total.item():.3f}")
+            run.log(step, row, file="embedding.csv")
+    bar.close()
+    return vae, z_actor

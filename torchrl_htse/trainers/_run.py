@@ -1,0 +1,145 @@
+"""A recipe run: run directory, CSV (and optional wandb) logging, progress bar, checkpoints and resume."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import random
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from torchrl_htse.rundir import RunDirectory, truncate_rows
+
+from ._config import PopulationConfig, config_from_dict
+
+CHECKPOINT = "last.pt"
+
+
+def seed_everything(seed: int) -> None:
+    """Seed torch, numpy and Python's ``random`` from one seed."""
+    torch.manual_seed(seed)
+    np.random.seed(seed % 2**32)
+    random.seed(seed)
+
+
+def rng_state() -> dict[str, Any]:
+    """The global RNG states (torch, numpy, random), for checkpoints."""
+    return {"torch": torch.get_rng_state(), "numpy": np.random.get_state(), "random": random.getstate()}
+
+
+def set_rng_state(state: dict[str, Any]) -> None:
+    torch.set_rng_state(state["torch"])
+    np.random.set_state(state["numpy"])
+    random.setstate(state["random"])
+
+
+class RecipeRun:
+    """One run of a recipe: where it writes, what it logs, how it resumes.
+
+    * a fresh run creates ``cfg.runs/<name>-<time>/`` and writes ``config.json``;
+    * ``cfg.resume = <run dir>`` reopens that directory, takes its saved config (the command line's
+      other flags are ignored, so the resumed run is the same run) and :meth:`resume_state` returns its
+      last checkpoint; CSV rows logged after that checkpoint are dropped, so curves do not repeat;
+    * :meth:`log` appends to ``metrics.csv`` (training) or ``eval.csv`` (evaluations), and to wandb with
+      ``cfg.wandb`` (offline unless ``cfg.wandb_mode`` says otherwise);
+    * :meth:`save` writes the checkpoint atomically.
+
+    Args:
+        cfg: the recipe's configuration.
+        name: the run's name (e.g. ``"htse_point"``).
+    """
+
+    def __init__(self, cfg: PopulationConfig, name: str) -> None:
+        if cfg.resume is not None:
+            path = Path(cfg.resume)
+            if not (path / "config.json").exists():
+                raise ValueError(f"resume must be a run directory holding config.json, got {str(path)!r}")
+            saved = json.loads((path / "config.json").read_text())
+            saved["resume"] = str(path)
+            saved["progress"] = cfg.progress
+            cfg = config_from_dict(type(cfg), saved)
+            self.dir = RunDirectory(path.parent, path.name, exact_name=True)
+        else:
+            self.dir = RunDirectory(cfg.runs, name)
+            self.dir.write_config(dataclasses.replace(cfg))
+        cfg.validate()
+        self.cfg = cfg
+        self.name = name
+        self._wandb = None
+        self._bar: tqdm | None = None
+
+    @property
+    def path(self) -> Path:
+        return self.dir.path
+
+    # -- checkpoints ---------------------------------------------------------------------------------
+    def resume_state(self) -> dict[str, Any] | None:
+        """The last checkpoint when resuming (rows logged after it are dropped), else None."""
+        if self.cfg.resume is None:
+            return None
+        state = self.dir.load_checkpoint(CHECKPOINT)
+        if state is None:
+            return None
+        for file in ("metrics.csv", "eval.csv"):
+            truncate_rows(self.path / file, "iteration", state["iteration"])
+        return state
+
+    def save(self, state: dict[str, Any]) -> Path:
+        """Write the checkpoint (``checkpoints/last.pt``) atomically, with the global RNG states."""
+        return self.dir.save_checkpoint({**state, "rng": rng_state()}, CHECKPOINT)
+
+    def save_stage(self, name: str, state: dict[str, Any]) -> Path:
+        """Write the result of a stage (e.g. the trained embedding model) as ``checkpoints/<name>.pt``."""
+        return self.dir.save_checkpoint(state, f"{name}.pt")
+
+    def load_stage(self, name: str) -> dict[str, Any] | None:
+        """A stage saved by :meth:`save_stage` in this run directory, or None."""
+        return self.dir.load_checkpoint(f"{name}.pt")
+
+    # -- logging -------------------------------------------------------------------------------------
+    def log(self, iteration: int, metrics: dict[str, float], *, file: str = "metrics.csv") -> None:
+        """One CSV row (``iteration`` first) and, with wandb, the same scalars at step ``iteration``."""
+        row = {"iteration": iteration, **{k: float(v) for k, v in metrics.items()}}
+        self.dir.log(row, file=file)
+        if self.cfg.wandb:
+            self._wandb_run().log(metrics, step=iteration)
+
+    def _wandb_run(self):
+        if self._wandb is None:
+            import wandb
+
+            os.environ.setdefault("WANDB_SILENT", "true")
+            self._wandb = wandb.init(
+                project="torchrl_htse",
+                name=self.path.name,
+                dir=str(self.path),
+                mode=self.cfg.wandb_mode,
+                config=json.loads((self.path / "config.json").read_text()),
+                resume="allow",
+                id=self.path.name.replace(".", "-"),
+            )
+        return self._wandb
+
+    def write_json(self, name: str, payload: Any) -> Path:
+        return self.dir.write_json(name, payload)
+
+    def figure_path(self, name: str) -> Path:
+        return self.dir.figure_path(name)
+
+    # -- progress ------------------------------------------------------------------------------------
+    def progress(self, start: int, total: int, desc: str) -> tqdm:
+        """A progress bar over iterations ``start..total`` (silent with ``cfg.progress=False``)."""
+        self._bar = tqdm(total=total, initial=start, desc=desc, disable=not self.cfg.progress, dynamic_ncols=True)
+        return self._bar
+
+    def close(self) -> None:
+        if self._bar is not None:
+            self._bar.close()
+        if self._wandb is not None:
+            self._wandb.finish()
+            self._wandb = None
