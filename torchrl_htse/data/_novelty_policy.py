@@ -174,8 +174,8 @@ class NoveltySearchPolicy:
         return reward.reshape(*rollout.batch_size, 1), distances.mean(1)
 
     def step(self) -> dict[str, float]:
-        """One rollout, its novelty rewards, a dataset update and (once the dataset is non-empty) PPO."""
-        had_data = len(self.dataset) > 0 or self.within_batch
+        """One rollout, its novelty rewards, a dataset update and PPO (not on a first, rewardless step)."""
+        rewarded = len(self.dataset) > 0 or self.within_batch
         with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
             rollout = self.env.rollout(self.rollout_steps, self.actor, break_when_any_done=False)
         reward, novelty = self.novelty_reward(rollout)
@@ -189,7 +189,7 @@ class NoveltySearchPolicy:
             "novelty": novelty.mean().item() if novelty.numel() else 0.0,
             "reward_per_step": reward.mean().item(),
         }
-        if had_data:
+        if rewarded:
             stats.update(self._update(rollout))
         return stats
 
