@@ -170,6 +170,27 @@ def test_goal_terminates_and_step_limit_truncates():
     assert td["next", "truncated"][:, -1].all() and not td["next", "terminated"].any()
 
 
+def test_frame_skip_repeats_the_action_and_keeps_every_collision():
+    with IntersectionEnv(2, traffic=NONE, frame_skip=3, seed=0) as env:
+        assert env.dt == pytest.approx(0.3)
+        td = env.reset().set("action", torch.ones(2, 1))
+        torch.testing.assert_close(env.step(td)["next", "speed"], torch.full((2, 1), 0.5 + 3 * 0.3))
+    returns = {}
+    for skip in (1, 3):  # the same drive gives the same return: rewards are summed over the SUMO steps
+        with IntersectionEnv(2, traffic=NONE, frame_skip=skip, max_steps=300, seed=0) as env:
+            td = env.rollout(300, constant(1.0))
+        returns[skip] = td["next", "reward"].sum((-2, -1))
+        assert td["next", "terminated"][:, -1].all()
+    assert td.shape[-1] == 29  # 86 SUMO steps in env steps of 3
+    torch.testing.assert_close(returns[1], returns[3])
+    with IntersectionEnv(16, traffic=CrossingTraffic.dense(), frame_skip=3, seed=0) as env:
+        td = scripted_rollout(env, "rush")
+    assert styles_of(td) == {"collision": 16}, "no collision may fall between two env steps"
+    end = first_done(td)
+    assert td["next", "collision"].squeeze(-1).gather(-1, end[:, None]).all()
+    assert (td["next", "reward"].squeeze(-1).gather(-1, end[:, None]) < -50).all()
+
+
 # -- batch independence, resets, seeding -----------------------------------------------------------------------
 def test_one_copys_collision_does_not_end_anothers_episode():
     def run(action0: float):
@@ -370,6 +391,7 @@ def test_step_before_reset_is_refused():
         ({"observed_cars": -1}, "observed_cars"),
         ({"max_steps": 0}, "max_steps"),
         ({"step_length": 0.0}, "step_length"),
+        ({"frame_skip": 0}, "frame_skip"),
         ({"start_x": -99.0}, "start_x"),
         ({"start_x": 0.0}, "start_x"),
         ({"goal_x": -5.0}, "goal_x"),

@@ -67,10 +67,12 @@ class IntersectionEnv(EnvBase):
       are divided by the ego's maximum speed. See :attr:`observation_fields`.
     * action ``[..., 1]`` in ``[-1, 1]``: acceleration as a fraction of the ego's maximum acceleration
       (positive) or braking deceleration (negative); the speed stays in ``[0, max_speed]``.
-    * reward ``[..., 1]``: ``-|p - goal|^2 / distance_scale^2`` per step (``p`` the ego's centre; -1 at
-      the start by default), plus ``collision_reward`` (-50) on a collision step (paper).
+    * reward ``[..., 1]``: ``-|p - goal|^2 / distance_scale^2`` per SUMO step (``p`` the ego's centre; -1
+      at the start by default), plus ``collision_reward`` (-50) on a collision (paper); summed over the
+      ``frame_skip`` SUMO steps of an env step, up to the one that ends the episode.
     * terminated on reaching the goal (ego centre past ``goal_x``) or on a collision; truncated after
-      ``max_steps``.
+      ``max_steps`` env steps. With ``frame_skip > 1``, an episode that ends inside an env step reports
+      the state of the SUMO step that ended it.
     * also written at reset and every step, in metres and m/s: ``position`` ``[..., 2]`` (ego centre),
       ``speed`` ``[..., 1]``, ``traffic_position`` ``[..., cars, 2]`` (every crossing car of the episode,
       in arrival order), ``traffic_mask`` ``[..., cars]`` (car in the network), ``collision`` ``[..., 1]``.
@@ -92,8 +94,12 @@ class IntersectionEnv(EnvBase):
     Keyword Args:
         traffic: the crossing traffic (default :class:`CrossingTraffic()`: 2 cars).
         observed_cars: number of nearest crossing cars in the observation (default: ``traffic.cars``).
-        max_steps: episode length before truncation. Default: 200 (20 s).
-        step_length: simulated seconds per step. Default: 0.1.
+        max_steps: episode length (env steps) before truncation. Default: 200 (20 s).
+        step_length: simulated seconds per SUMO step. Default: 0.1. Longer SUMO steps let fast cars pass
+            through each other between two collision checks; use ``frame_skip`` for longer env steps.
+        frame_skip: SUMO steps per env step, all with the env step's action. Default: 1. With 3, an env
+            step is 0.3 s and 30 steps (the paper's embedding window) cover the whole crossing, while
+            every SUMO step is still checked for collisions.
         start_x: x of the ego's centre at reset (metres, junction frame). Default: -50.
         goal_x: the goal is reached when the ego's centre passes this x. Default: 40.
         initial_speed: ego speed at reset in m/s. Default: 0.5 (paper).
@@ -117,6 +123,9 @@ class IntersectionEnv(EnvBase):
 
     #: Names of the driving styles returned by :meth:`style_class`.
     styles: tuple[str, ...] = INTERSECTION_STYLES
+    #: ``frame_skip`` is handled in ``_step`` (TorchRL would otherwise wrap the env in a FrameSkipTransform,
+    #: which loses a collision that happens before the last repeated step).
+    _has_frame_skip = True
 
     def __init__(
         self,
@@ -126,6 +135,7 @@ class IntersectionEnv(EnvBase):
         observed_cars: int | None = None,
         max_steps: int = 200,
         step_length: float = 0.1,
+        frame_skip: int = 1,
         start_x: float = -50.0,
         goal_x: float = 40.0,
         initial_speed: float = 0.5,
@@ -152,6 +162,9 @@ class IntersectionEnv(EnvBase):
         self.observed_cars = observed_cars
         self.max_steps = max_steps
         self.step_length = _positive("step_length", step_length)
+        if not isinstance(frame_skip, int) or isinstance(frame_skip, bool) or frame_skip < 1:
+            raise ValueError(f"frame_skip must be an int >= 1, got {frame_skip!r}")
+        self.frame_skip = frame_skip
         self.position_scale = _positive("position_scale", position_scale)
         if not (
             isinstance(initial_speed, int | float) and math.isfinite(initial_speed) and initial_speed >= 0
@@ -212,6 +225,11 @@ class IntersectionEnv(EnvBase):
         """Names of the observation's entries, e.g. ``("x", "y", "vx", "vy", "car0_x", ...)``."""
         cars = tuple(f"car{i}_{f}" for i in range(self.observed_cars) for f in CAR_FIELDS)
         return EGO_FIELDS + cars
+
+    @property
+    def dt(self) -> float:
+        """Simulated seconds per env step (``step_length * frame_skip``)."""
+        return self.step_length * self.frame_skip
 
     @property
     def started(self) -> bool:
@@ -436,6 +454,44 @@ class IntersectionEnv(EnvBase):
             )
         a = a.clip(-1.0, 1.0)
         accel = np.where(a >= 0, a * self.ego_type.accel, a * self.ego_type.decel)
+        reward = np.zeros(self._num)
+        terminated = np.zeros(self._num, dtype=bool)
+        collided = np.zeros(self._num, dtype=bool)
+        final = None  # with frame_skip > 1: each copy's state at the SUMO step that ended its episode
+        for _ in range(self.frame_skip):
+            self._advance(accel)
+            live = ~terminated
+            distance2 = np.square(self._ego_centre - self.goal).sum(-1) / self.distance_scale**2
+            reward += np.where(live, -distance2 + self.collision_reward * self._collided, 0.0)
+            collided |= live & self._collided
+            terminated |= live & (self._collided | (self._ego_centre[:, 0] >= self.goal_x))
+            if self.frame_skip > 1:
+                if final is None:
+                    final = {name: getattr(self, name).copy() for name in _REPORTED_STATE}
+                else:
+                    for name in _REPORTED_STATE:
+                        final[name][live] = getattr(self, name)[live]
+        if final is not None:
+            for name in _REPORTED_STATE:
+                getattr(self, name)[...] = final[name]
+        self._collided[:] = collided
+        self._steps += 1
+        truncated = (self._steps >= self.max_steps) & ~terminated
+        term_t, trunc_t = self._tensor(terminated, 1), self._tensor(truncated, 1)
+        return TensorDict(
+            {
+                **self._outputs(),
+                K.REWARD: self._tensor(reward.astype(np.float32), 1),
+                K.DONE: term_t | trunc_t,
+                K.TERMINATED: term_t,
+                K.TRUNCATED: trunc_t,
+            },
+            batch_size=self.batch_size,
+            device=self.device,
+        )
+
+    def _advance(self, accel: np.ndarray) -> None:
+        """One SUMO step: set the egos' speeds from ``accel`` (m/s^2), step, read every vehicle back."""
         target = np.clip(self._ego_speed + accel * self.step_length, 0.0, self.ego_type.max_speed)
         half_ego, half_car = self.ego_type.length / 2, self.car_type.length / 2
         with self._session.calls("stepping") as ls:
@@ -460,23 +516,6 @@ class IntersectionEnv(EnvBase):
                 xy = np.array([get_position(car) for car in cars])
                 self._car_centre[ks, js] = xy - self._offsets[ks] - half_car * self._car_heading[ks, js]
                 self._car_speed_now[ks, js] = [get_speed(car) for car in cars]
-        self._steps += 1
-        distance2 = np.square(self._ego_centre - self.goal).sum(-1) / self.distance_scale**2
-        reward = -distance2 + self.collision_reward * self._collided
-        terminated = self._collided | (self._ego_centre[:, 0] >= self.goal_x)
-        truncated = (self._steps >= self.max_steps) & ~terminated
-        term_t, trunc_t = self._tensor(terminated, 1), self._tensor(truncated, 1)
-        return TensorDict(
-            {
-                **self._outputs(),
-                K.REWARD: self._tensor(reward.astype(np.float32), 1),
-                K.DONE: term_t | trunc_t,
-                K.TERMINATED: term_t,
-                K.TRUNCATED: trunc_t,
-            },
-            batch_size=self.batch_size,
-            device=self.device,
-        )
 
     def _forget_arrived(self, arrived: Sequence[str]) -> None:
         """Mark vehicles that reached the end of their route (and left SUMO) as gone."""
@@ -533,6 +572,10 @@ class IntersectionEnv(EnvBase):
             K.TRAFFIC_MASK: self._tensor(self._car_present.copy(), m),
             K.COLLISION: self._tensor(self._collided.copy(), 1),
         }
+
+
+#: State arrays reported in the outputs (frozen at the SUMO step that ends an episode, see frame_skip).
+_REPORTED_STATE = ("_ego_centre", "_ego_speed", "_car_centre", "_car_present", "_car_speed_now")
 
 
 def _short_list(items: Sequence[int], limit: int = 8) -> str:

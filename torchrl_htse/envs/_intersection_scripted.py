@@ -60,7 +60,7 @@ class WaitDriver:
         x, speed = td.get(K.POSITION)[..., :1], td.get(K.SPEED)
         brake = 0.5 * env.ego_type.decel
         desired = torch.sqrt((2 * brake * (self.stop_x - x)).clamp_min(0.0)).clamp_max(self.approach_speed)
-        accel = (desired - speed) / env.step_length
+        accel = (desired - speed) / env.dt
         hold = torch.where(accel >= 0, accel / env.ego_type.accel, accel / env.ego_type.decel).clamp(
             -1.0, 1.0
         )
