@@ -41,7 +41,7 @@ def _episode(trajectories: TensorDictBase) -> tuple[TensorDictBase, torch.Tensor
 def plot_intersection_speeds(
     trajectories: TensorDictBase,
     *,
-    step_length: float = 0.1,
+    dt: float = 0.1,
     labels: Sequence[str] | None = None,
     title: str | None = None,
     ax: Axes | None = None,
@@ -55,7 +55,7 @@ def plot_intersection_speeds(
         trajectories: a rollout ``[B, T]`` of :class:`~torchrl_htse.envs.IntersectionEnv`.
 
     Keyword Args:
-        step_length: seconds per step (the env's ``step_length``).
+        dt: seconds per env step (the env's :attr:`~torchrl_htse.envs.IntersectionEnv.dt`).
         labels: one legend label per trajectory (default: its style).
         title: axes title.
         ax: axes to draw on (a new figure when omitted).
@@ -76,7 +76,7 @@ def plot_intersection_speeds(
         raise ValueError(f"labels must have one entry per trajectory ({len(styles)}), got {len(labels)}")
     ax = _axes(ax, (6, 4))
     speed = states[K.SPEED][..., 0]
-    time = torch.arange(speed.shape[-1]) * step_length
+    time = torch.arange(speed.shape[-1]) * dt
     for i in range(speed.shape[0]):
         label = labels[i] if labels is not None else INTERSECTION_STYLES[styles[i]]
         ax.plot(time[alive[i]], speed[i][alive[i]], linewidth=1.4, label=label)
@@ -92,7 +92,7 @@ def plot_intersection_speeds(
 def plot_intersection_style(
     trajectory: TensorDictBase,
     *,
-    step_length: float = 0.1,
+    dt: float = 0.1,
     every: int = 5,
     goal_x: float = 40.0,
     title: str | None = None,
@@ -108,7 +108,7 @@ def plot_intersection_style(
         trajectory: a rollout ``[T]`` of one copy (e.g. ``rollout[k]``).
 
     Keyword Args:
-        step_length: seconds per step (the env's ``step_length``).
+        dt: seconds per env step (the env's :attr:`~torchrl_htse.envs.IntersectionEnv.dt`).
         every: draw every ``every``-th step in the top view.
         goal_x: x of the goal line (the env's ``goal_x``).
         title: figure title (default: the style of the episode).
@@ -133,7 +133,7 @@ def plot_intersection_style(
     states = states[alive]
     style = INTERSECTION_STYLES[int(style_class(trajectory[None]).item())]
     ego, cars, mask = states[K.POSITION], states[K.TRAFFIC_POSITION], states[K.TRAFFIC_MASK]
-    time = torch.arange(ego.shape[0]) * step_length
+    time = torch.arange(ego.shape[0]) * dt
     norm = Normalize(0.0, float(time[-1]) if len(time) > 1 else 1.0)
     lane_y = float(ego[0, 1])
 
