@@ -94,7 +94,7 @@ class IntersectionEnv(EnvBase):
     Keyword Args:
         traffic: the crossing traffic (default :class:`CrossingTraffic()`: 2 cars).
         observed_cars: number of nearest crossing cars in the observation (default: ``traffic.cars``).
-        max_steps: episode length (env steps) before truncation. Default: 200 (20 s).
+        max_steps: episode length (env steps) before truncation. Default: 200 (20 s with the defaults).
         step_length: simulated seconds per SUMO step. Default: 0.1. Longer SUMO steps let fast cars pass
             through each other between two collision checks; use ``frame_skip`` for longer env steps.
         frame_skip: SUMO steps per env step, all with the env step's action. Default: 1. With 3, an env
