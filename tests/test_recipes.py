@@ -36,3 +36,44 @@ def test_envs_demo_writes_a_run_directory(tmp_path):
 def test_recipe_help_lists_fields():
     result = run_recipe("envs_demo.py", "--help")
     assert result.returncode == 0 and "--random-walkers" in result.stdout
+
+
+TINY_HTSE = [
+    "--data-frames", "6400", "--data-envs", "16", "--embedding-steps", "10", "--embedding-hidden", "16",
+    "--num-agents", "4", "--num-keep", "2", "--envs-per-agent", "2", "--steps-per-iteration", "40",
+    "--selection-interval", "2", "--eval-interval", "2", "--checkpoint-interval", "2", "--no-progress",
+]
+
+
+def test_htse_point_runs_end_to_end_and_resumes(tmp_path):
+    result = run_recipe("htse_point.py", *TINY_HTSE, "--iterations", "4", "--runs", str(tmp_path))
+    assert result.returncode == 0, result.stderr[-3000:]
+    (run,) = tmp_path.iterdir()
+    for name in ["config.json", "data.csv", "embedding.csv", "metrics.csv", "eval.csv", "selections.json", "summary.json"]:
+        assert (run / name).exists(), name
+    assert {p.name for p in (run / "figures").iterdir()} == {
+        "best_trajectories.png", "reward_curves.png", "selection_snapshots.png"
+    }
+    assert {p.name for p in (run / "checkpoints").iterdir()} == {"embedding_model.pt", "last.pt"}
+    selections = json.loads((run / "selections.json").read_text())
+    assert [s["iteration"] for s in selections] == [2, 4]
+    assert all(len(s["kept"]) == 2 and len(s["mutated"]) == 2 for s in selections)
+    summary = json.loads((run / "summary.json").read_text())
+    assert set(summary["final"]) >= {"median_return", "success_rate", "routes", "qd_score", "vendi_score"}
+
+    # resume with a longer budget: training goes on from iteration 4, the earlier stages are not redone
+    config = json.loads((run / "config.json").read_text())
+    config["iterations"] = 6
+    (run / "config.json").write_text(json.dumps(config))
+    data_rows = (run / "data.csv").read_text()
+    result = run_recipe("htse_point.py", "--resume", str(run))
+    assert result.returncode == 0, result.stderr[-3000:]
+    iterations = [int(line.split(",")[0]) for line in (run / "metrics.csv").read_text().splitlines()[1:]]
+    assert iterations == [1, 2, 3, 4, 5, 6]
+    assert (run / "data.csv").read_text() == data_rows
+    assert [s["iteration"] for s in json.loads((run / "selections.json").read_text())] == [2, 4, 6]
+
+
+def test_htse_recipe_refuses_bad_config(tmp_path):
+    result = run_recipe("htse_point.py", "--theta", "1.5", "--runs", str(tmp_path))
+    assert result.returncode != 0 and "theta" in result.stderr

@@ -1,0 +1,153 @@
+"""Tests of the HTSE meta controller: initialisation from z, DPP selection, mutation."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from torchrl_htse.collectors import PopulationCollector, make_population_actor
+from torchrl_htse.envs import PointEnv
+from torchrl_htse.modules import TrajectoryVAE, ZConditionedActor
+from torchrl_htse.population import MetaController, PopulationPPO, evaluation_states, trajectory_embedding
+from torchrl_htse.trainers import make_critics
+
+N, E = 4, 2
+
+
+def build(num_keep=2, theta=0.5, interval=3, seed=0):
+    torch.manual_seed(seed)
+    z_actor = ZConditionedActor(6, 2, num_cells=(32,), return_log_prob=True)
+    vae = TrajectoryVAE.from_dims(6, hidden_size=8)
+    nets = [z_actor.clone_with_fixed_z(torch.zeros(8)).module[0] for _ in range(N)]
+    actor = make_population_actor(nets, PointEnv(1).action_spec_unbatched)
+    ppo = PopulationPPO(actor, make_critics(N, 6, (16,)), num_epochs=1, minibatch_size=16)
+    collector = PopulationCollector(
+        PointEnv((N, E), seed=0), actor, frames_per_batch=N * E * 20, eval_env=PointEnv((N, 1), seed=1)
+    )
+    controller = MetaController(
+        z_actor, vae, collector, ppo, num_keep=num_keep, interval=interval, theta=theta, window=20,
+        route_class=PointEnv.route_class, generator=torch.Generator().manual_seed(seed),
+    )
+    return controller
+
+
+def agent_z(controller, agent):
+    return controller.collector.population.get_agent(agent)["module", "z"]
+
+
+def test_initialize_gives_every_agent_its_own_z():
+    controller = build()
+    z = controller.initialize()
+    assert z.shape == (N, 8)
+    assert torch.cdist(z, z)[~torch.eye(N, dtype=torch.bool)].min() > 0.1
+    for i in range(N):
+        torch.testing.assert_close(agent_z(controller, i), z[i])
+    controller.collector.shutdown()
+
+
+def test_initialised_agent_acts_like_the_z_aligned_policy():
+    from tensordict import TensorDict
+    from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+    controller = build()
+    z = controller.initialize()
+    obs = torch.randn(N, 5, 6)
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        population = controller.collector.policy(TensorDict(observation=obs, batch_size=[N, 5]))["action"]
+        for i in range(N):
+            direct = controller.z_actor(TensorDict(observation=obs[i], z=z[i].expand(5, 8), batch_size=[5]))["action"]
+            torch.testing.assert_close(population[i], direct, atol=1e-5, rtol=1e-5)
+    controller.collector.shutdown()
+
+
+def test_selection_keeps_k_and_mutates_the_rest():
+    controller = build(num_keep=2)
+    controller.initialize()
+    data = next(iter(controller.collector))
+    controller.ppo.update(data)  # gives every agent optimiser state
+    kept_before = {i: controller.collector.population.get_agent(i).clone() for i in range(N)}
+    old_z = controller.z.clone()
+    event = controller.select_and_mutate(iteration=3)
+    assert len(event.kept) == 2 and len(event.mutated) == N - 2
+    assert sorted(event.kept + event.mutated) == list(range(N))
+    for i in event.kept:
+        torch.testing.assert_close(controller.collector.population.get_agent(i), kept_before[i])
+        torch.testing.assert_close(controller.z[i], old_z[i])
+    for i in event.mutated:
+        assert not torch.allclose(controller.z[i], old_z[i])
+        torch.testing.assert_close(agent_z(controller, i), controller.z[i])
+    params = [p for p in controller.ppo._params if p.requires_grad]
+    steps = controller.ppo.optimizer.agent_steps(params[0])
+    assert all(steps[i] == 0 for i in event.mutated) and all(steps[i] > 0 for i in event.kept)
+    assert len(event.returns) == N and len(event.embeddings) == N and len(event.route_classes) == N
+    controller.collector.shutdown()
+
+
+def test_selection_drops_a_duplicate_when_seeking_diversity():
+    controller = build(num_keep=2, theta=0.0)
+    controller.initialize()
+    controller.assign(1, controller.z[0].clone())  # agents 0 and 1 now behave identically
+    controller.assign(3, controller.z[2].clone())  # and so do agents 2 and 3
+    event = controller.select_and_mutate(iteration=3)
+    kept = set(event.kept)
+    assert len(kept & {0, 1}) == 1 and len(kept & {2, 3}) == 1, event.kept
+    controller.collector.shutdown()
+
+
+def test_step_selects_every_interval():
+    controller = build(interval=3)
+    controller.initialize()
+    events = [controller.step(i) for i in range(1, 7)]
+    assert [e is not None for e in events] == [False, False, True, False, False, True]
+    assert [e.iteration for e in controller.events] == [3, 6]
+    controller.collector.shutdown()
+
+
+def test_state_dict_round_trip():
+    controller = build()
+    controller.initialize()
+    controller.select_and_mutate(3)
+    state = controller.state_dict()
+    other = build(seed=1)
+    other.load_state_dict(state)
+    torch.testing.assert_close(other.z, controller.z)
+    assert [e.to_dict() for e in other.events] == [e.to_dict() for e in controller.events]
+    torch.testing.assert_close(other.sample_z(2), controller.sample_z(2))
+    controller.collector.shutdown()
+    other.collector.shutdown()
+
+
+def test_bad_arguments():
+    controller = build()
+    with pytest.raises(ValueError, match="num_keep"):
+        MetaController(controller.z_actor, controller.vae, controller.collector, controller.ppo, num_keep=0, interval=1)
+    with pytest.raises(ValueError, match="theta"):
+        MetaController(controller.z_actor, controller.vae, controller.collector, controller.ppo, num_keep=1, interval=1, theta=1.0)
+    with pytest.raises(ValueError, match="interval"):
+        MetaController(controller.z_actor, controller.vae, controller.collector, controller.ppo, num_keep=1, interval=0)
+    controller.collector.shutdown()
+
+
+def test_trajectory_embedding_compares_trajectories():
+    vae = TrajectoryVAE.from_dims(6, hidden_size=8)
+    a = torch.randn(1, 101, 6)
+    states = torch.cat([a, a, torch.randn(1, 101, 6)])
+    e = trajectory_embedding(vae, states, window=50)
+    assert e.shape == (3, 16)
+    torch.testing.assert_close(e.norm(dim=-1), torch.ones(3))
+    torch.testing.assert_close(e[0], e[1])
+    assert not torch.allclose(e[0], e[2])
+    with pytest.raises(ValueError, match="window"):
+        trajectory_embedding(vae, states, window=0)
+
+
+def test_evaluation_states_pads_after_the_episode():
+    from tensordict import TensorDict
+
+    obs = torch.arange(10.0).view(2, 1, 5, 1).expand(2, 1, 5, 1).clone()
+    mask = torch.tensor([[True] * 5, [True, True, False, False, False]]).view(2, 1, 5)
+    td = TensorDict({"observation": obs, ("next", "observation"): obs + 1, ("collector", "mask"): mask}, [2, 1, 5])
+    states, lengths = evaluation_states(td)
+    assert lengths.tolist() == [6, 3]
+    assert states[0, :, 0].tolist() == [0, 1, 2, 3, 4, 5]
+    assert states[1, :, 0].tolist() == [5, 6, 7, 7, 7, 7]

@@ -1,0 +1,78 @@
+"""Tests of the recipe support: configs, evaluation grading, run directories with resume."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+
+from torchrl_htse.envs import PointEnv, waypoint_rollout
+from torchrl_htse.trainers import HTSEConfig, PopulationConfig, RecipeRun, config_from_dict, grade_rollout
+
+
+@pytest.mark.parametrize(
+    ("field", "value"),
+    [
+        ("env", "moon"),
+        ("num_agents", 1),
+        ("iterations", 0),
+        ("lr", 0.0),
+        ("gamma", 1.5),
+        ("wandb_mode", "cloud"),
+        ("theta", 1.0),
+        ("num_keep", 10),
+        ("embedding_batch", 2),
+        ("window", 0),
+    ],
+)
+def test_config_validation_names_the_field(field, value):
+    cfg = HTSEConfig(**{field: value})
+    with pytest.raises(ValueError, match=field):
+        cfg.validate()
+
+
+def test_config_round_trips_through_json(tmp_path):
+    cfg = HTSEConfig(num_agents=6, num_keep=3, runs=tmp_path)
+    run = RecipeRun(cfg, "x")
+    saved = json.loads((run.path / "config.json").read_text())
+    assert config_from_dict(HTSEConfig, saved) == cfg
+    with pytest.raises(ValueError, match="does not know"):
+        config_from_dict(PopulationConfig, saved)
+
+
+def test_resume_reopens_the_run_and_drops_rows_after_the_checkpoint(tmp_path):
+    run = RecipeRun(PopulationConfig(runs=tmp_path, iterations=7), "r")
+    for i in range(1, 6):
+        run.log(i, {"train/x": i})
+        if i == 3:
+            run.save({"iteration": 3, "value": torch.tensor(3.0)})
+    again = RecipeRun(PopulationConfig(runs=tmp_path / "elsewhere", iterations=99, resume=run.path), "r")
+    assert again.path == run.path and again.cfg.iterations == 7, "the saved config wins"
+    state = again.resume_state()
+    assert state["iteration"] == 3 and "rng" in state
+    rows = (run.path / "metrics.csv").read_text().splitlines()
+    assert rows == ["iteration,train/x", "1,1.0", "2,2.0", "3,3.0"]
+    with pytest.raises(ValueError, match="resume"):
+        RecipeRun(PopulationConfig(resume=tmp_path / "nothing"), "r")
+
+
+def test_grade_rollout_of_scripted_agents():
+    from tensordict import TensorDict
+
+    env = PointEnv((2, 1), seed=0)
+    routes = torch.stack(
+        [torch.tensor([[-0.5, 0.7], [0.5, 0.7], [0.7, 0.0]]), torch.tensor([[0.7, 0.0], [0.7, 0.0], [0.7, 0.0]])]
+    )[:, None]
+    td = waypoint_rollout(env, routes)
+    done = td["next", "done"].squeeze(-1)
+    mask = ~(done.cumsum(-1) - done.int()).bool()
+    td.set(("collector", "mask"), mask)
+    assert isinstance(td, TensorDict | type(td))
+    evaluation = grade_rollout(td, env)
+    assert evaluation.reached_goal.tolist() == [True, False]
+    assert evaluation.route_classes.tolist() == [1, 0]
+    assert evaluation.metrics["success_rate"] == 0.5
+    assert evaluation.lengths[0] < evaluation.lengths[1] == 200
+    # after its episode the first agent stays where it ended
+    torch.testing.assert_close(evaluation.positions[0, -1], evaluation.positions[0, evaluation.lengths[0] - 1])
