@@ -193,9 +193,18 @@ class MetaController:
         rollout = self.collector.evaluate(seed=self.eval_seed)
         return rollout, rollout_returns(rollout)[:, 0]
 
-    def select_and_mutate(self, iteration: int) -> SelectionEvent:
-        """One selection (Eq. (6)-(9)) and mutation of the ``N - K`` agents not chosen."""
-        rollout, returns = self.evaluate()
+    def select_and_mutate(self, iteration: int, rollout: TensorDictBase | None = None) -> SelectionEvent:
+        """One selection (Eq. (6)-(9)) and mutation of the ``N - K`` agents not chosen.
+
+        Args:
+            iteration: the training iteration, recorded in the event.
+            rollout: a deterministic evaluation rollout of the current agents
+                (:meth:`PopulationCollector.evaluate`); made here when omitted.
+        """
+        if rollout is None:
+            rollout, returns = self.evaluate()
+        else:
+            returns = rollout_returns(rollout)[:, 0]
         states, lengths = evaluation_states(rollout, self.z_actor.observation_key)
         embedding = trajectory_embedding(self.vae, states, self.window)
         result = select(returns, embedding, self.num_keep, self.theta)

@@ -25,6 +25,7 @@ class Evaluation:
     reached_goal: torch.Tensor  #: ``[N]`` bool
     route_classes: torch.Tensor  #: ``[N]``
     metrics: dict[str, float]
+    rollout: TensorDictBase  #: the raw evaluation rollout ``[N, E, T]``
 
 
 def grade_rollout(rollout: TensorDictBase, env: NavigationEnv) -> Evaluation:
@@ -50,7 +51,7 @@ def grade_rollout(rollout: TensorDictBase, env: NavigationEnv) -> Evaluation:
         layout=env.layout,
         lengths=lengths,
     )
-    return Evaluation(returns, positions, lengths, reached, routes, metrics)
+    return Evaluation(returns, positions, lengths, reached, routes, metrics, rollout)
 
 
 def evaluate_population(collector, seed: int) -> Evaluation:

@@ -67,3 +67,17 @@ def fit_embedding_model(cfg: HTSEConfig, dataset: TrajectoryDataset, run: Recipe
             run.log(step, row, file="embedding.csv")
     bar.close()
     return vae, z_actor
+
+
+def trajectory_embedding_stage(cfg: HTSEConfig, run: RecipeRun) -> tuple[TrajectoryVAE, ZConditionedActor]:
+    """Stages 1-2 once per run: the dataset and the embedding model, saved as ``checkpoints/embedding_model.pt``.
+
+    A resumed run whose embedding model is saved loads it instead of collecting and fitting again.
+    """
+    stage = run.load_stage("embedding_model")
+    if stage is not None:
+        return stage["vae"], stage["z_actor"]
+    dataset = collect_trajectory_dataset(cfg, run)
+    vae, z_actor = fit_embedding_model(cfg, dataset, run)
+    run.save_stage("embedding_model", {"vae": vae, "z_actor": z_actor})
+    return vae, z_actor

@@ -6,6 +6,7 @@ import dataclasses
 import json
 import os
 import random
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -131,11 +132,40 @@ class RecipeRun:
     def figure_path(self, name: str) -> Path:
         return self.dir.figure_path(name)
 
+    def checkpoint(self, iteration: int, *, force: bool = False, **parts: Any) -> Path | None:
+        """Save ``parts`` (objects with ``state_dict``) when ``iteration`` is due, or with ``force``."""
+        if not (force or iteration % self.cfg.checkpoint_interval == 0 or iteration == self.cfg.iterations):
+            return None
+        return self.save({"iteration": iteration, **{k: v.state_dict() for k, v in parts.items()}})
+
+    def restore(self, state: dict[str, Any] | None, **parts: Any) -> int:
+        """Load ``parts`` from a checkpoint of :meth:`checkpoint` and the RNG states; returns its iteration (0 without one)."""
+        if state is None:
+            return 0
+        for name, part in parts.items():
+            part.load_state_dict(state[name])
+        set_rng_state(state["rng"])
+        return int(state["iteration"])
+
     # -- progress ------------------------------------------------------------------------------------
     def progress(self, start: int, total: int, desc: str) -> tqdm:
-        """A progress bar over iterations ``start..total`` (silent with ``cfg.progress=False``)."""
+        """A progress bar over ``start..total`` (silent with ``cfg.progress=False``)."""
         self._bar = tqdm(total=total, initial=start, desc=desc, disable=not self.cfg.progress, dynamic_ncols=True)
         return self._bar
+
+    def set_postfix(self, **values: Any) -> None:
+        """Show ``values`` after the current progress bar."""
+        if self._bar is not None:
+            self._bar.set_postfix(**values)
+
+    def iterations(self, collector, first: int) -> Iterator[tuple[int, Any]]:
+        """Yield ``(iteration, batch)`` for iterations ``first + 1 .. cfg.iterations`` with a progress bar."""
+        bar = self.progress(first, self.cfg.iterations, "population")
+        batches = iter(collector)
+        for iteration in range(first + 1, self.cfg.iterations + 1):
+            yield iteration, next(batches)
+            bar.update(1)
+        bar.close()
 
     def close(self) -> None:
         if self._bar is not None:
