@@ -77,3 +77,14 @@ def test_htse_point_runs_end_to_end_and_resumes(tmp_path):
 def test_htse_recipe_refuses_bad_config(tmp_path):
     result = run_recipe("htse_point.py", "--theta", "1.5", "--runs", str(tmp_path))
     assert result.returncode != 0 and "theta" in result.stderr
+
+
+def test_htse_maze_runs_end_to_end(tmp_path):
+    result = run_recipe("htse_maze.py", *TINY_HTSE, "--iterations", "2", "--runs", str(tmp_path))
+    assert result.returncode == 0, result.stderr[-3000:]
+    (run,) = tmp_path.iterdir()
+    assert run.name.startswith("htse_maze-")
+    config = json.loads((run / "config.json").read_text())
+    assert config["env"] == "maze"
+    summary = json.loads((run / "summary.json").read_text())
+    assert all(" | " in route for route in summary["routes"]), "MAZE route names, one per agent"
