@@ -6,11 +6,15 @@ networks (stacked parameters, vmapped), the batch keeps its leading agent dimens
 ``[N, minibatch]``, and the loss is reduced per agent. Agents stay independent: agent ``i``'s loss
 depends only on agent ``i``'s data and parameters, advantages are normalised per agent, gradients
 are clipped per agent and the optimiser (:class:`PopulationAdam`) keeps per-agent state.
+
+Two optional pieces let the baselines reuse this update: an ``extra_loss`` evaluated on every
+minibatch and added to the population loss (DvD-PPO's log-determinant term, which couples the
+agents), and a :class:`SharedCritic` instead of per-agent critics (QD-PPO's group critics).
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import torch
@@ -24,11 +28,15 @@ from torchrl_htse._keys import ACTION, ACTION_LOG_PROB, DONE, NEXT, REWARD, TERM
 from torchrl_htse.collectors import PopulationModule
 
 from ._optim import PopulationAdam, clip_grad_norm_per_agent
+from ._shared_critic import SharedCritic
 from ._stats import episode_returns
 
 __all__ = ["PopulationPPO"]
 
 _MASK = ("collector", "mask")
+
+#: A population-level loss term: minibatch ``[N, B]`` -> a scalar, or a tensordict of scalar ``loss_*`` entries.
+ExtraLoss = Callable[[TensorDictBase], "torch.Tensor | TensorDictBase"]
 
 
 class PopulationPPO(nn.Module):
@@ -52,7 +60,11 @@ class PopulationPPO(nn.Module):
             (e.g. :func:`~torchrl_htse.collectors.make_population_actor`), writing
             ``action_log_prob`` when collecting.
         critic: a :class:`~torchrl_htse.collectors.PopulationModule` of value networks writing
-            ``state_value`` (or a module containing exactly one).
+            ``state_value`` (or a module containing exactly one), one critic per agent; or a
+            :class:`SharedCritic`, whose G critics are each shared by a group of agents. Shared
+            critics are trained on the sum of their agents' value losses by a second optimiser,
+            :attr:`critic_optimizer` (a :class:`PopulationAdam` over the G groups), and clipped per
+            group; the actors are then clipped on their own, per agent.
 
     Keyword Args:
         lr: Adam learning rate.
@@ -68,6 +80,15 @@ class PopulationPPO(nn.Module):
         normalize_advantage: normalise advantages (per agent, per minibatch).
         generator: random generator for the minibatch permutations (default: torch's global one).
         loss_kwargs: further keyword arguments for :class:`~torchrl.objectives.ClipPPOLoss`.
+        extra_loss: a population-level term evaluated on every minibatch ``[N, minibatch_size]``
+            (the entries the actor and critic read, plus the ``in_keys`` of ``extra_loss`` if it has
+            any) and added to the summed population loss before the backward pass: a callable
+            returning a scalar tensor, or a tensordict (e.g. a TorchRL ``LossModule``'s output)
+            whose scalar ``loss_*`` entries are summed, such as
+            :class:`~torchrl_htse.objectives.DvDLoss`. Its gradient goes through the same
+            per-agent clipping and optimiser. Each entry's mean over the gradient steps is
+            reported in the statistics under its name (``loss_extra`` for a plain tensor), the same
+            value for every agent.
 
     Raises:
         ValueError: if actor and critic hold different population sizes, a trainable parameter is
@@ -120,16 +141,23 @@ class PopulationPPO(nn.Module):
         normalize_advantage: bool = True,
         generator: torch.Generator | None = None,
         loss_kwargs: dict[str, Any] | None = None,
+        extra_loss: ExtraLoss | None = None,
     ) -> None:
         super().__init__()
         self.actor_population = _find_population(actor, "actor")
-        self.critic_population = _find_population(critic, "critic")
         n = self.actor_population.num_agents
-        if self.critic_population.num_agents != n:
-            raise ValueError(
-                f"critic: holds {self.critic_population.num_agents} agents, the actor holds {n}; "
-                "they must match."
-            )
+        #: The critic's :class:`SharedCritic` when agents share critics, else None.
+        self.shared_critic: SharedCritic | None = critic if isinstance(critic, SharedCritic) else None
+        if self.shared_critic is not None:
+            self.critic_population = None
+            critic_agents = self.shared_critic.num_agents
+        else:
+            self.critic_population = _find_population(critic, "critic")
+            critic_agents = self.critic_population.num_agents
+        if critic_agents != n:
+            raise ValueError(f"critic: holds {critic_agents} agents, the actor holds {n}; they must match.")
+        if extra_loss is not None and not callable(extra_loss):
+            raise ValueError(f"extra_loss: expected a callable or None, got {type(extra_loss).__name__}.")
         _positive_int(minibatch_size, "minibatch_size")
         _positive_int(num_epochs, "num_epochs")
         if not 0 <= gamma <= 1:
@@ -167,7 +195,16 @@ class PopulationPPO(nn.Module):
             **(loss_kwargs or {}),
         )
         self.advantage_module = GAE(gamma=gamma, lmbda=lmbda, value_network=critic, average_gae=False)
+        self.extra_loss = extra_loss
         params = list(self.loss_module.parameters())
+        #: Optimiser of the shared critics (one Adam state per group); None with per-agent critics.
+        self.critic_optimizer: PopulationAdam | None = None
+        self._critic_params: list[torch.Tensor] = []
+        if self.shared_critic is not None:
+            shared = {id(p) for p in self.shared_critic.parameters()}
+            self._critic_params = [p for p in params if id(p) in shared]
+            params = [p for p in params if id(p) not in shared]
+            self.critic_optimizer = PopulationAdam(self._critic_params, self.shared_critic.num_groups, lr=lr)
         self.optimizer = PopulationAdam(params, n, lr=lr)
         self._params = params
         self.num_updates = 0
@@ -214,7 +251,8 @@ class PopulationPPO(nn.Module):
             A tensordict of batch size ``[N]`` with, per agent: ``return`` (mean return of the
             episodes ending in the batch, NaN if none; see :func:`episode_returns`), ``reward``
             (mean step reward), ``loss_objective``, ``loss_critic``, ``loss_entropy`` and
-            ``grad_norm`` (means over the gradient steps, norm before clipping), and, measured on
+            ``grad_norm`` (means over the gradient steps, norm before clipping; of the actor alone
+            with a :class:`SharedCritic`), the ``extra_loss`` entries if any, and, measured on
             the whole batch after the update, ``kl`` (KL(old || new), the k3 estimator),
             ``clip_fraction`` (share of samples whose probability ratio left ``1 +- clip_epsilon``),
             ``entropy`` (one-sample Monte-Carlo estimate) and ``explained_variance`` of the value
@@ -232,9 +270,11 @@ class PopulationPPO(nn.Module):
         flat = data.reshape(n, -1)
         # Minibatches only carry what the loss reads (indexing every entry costs time).
         keys = self.loss_module.tensor_keys
+        critic_keys = (self.shared_critic or self.critic_population).in_keys
         needed = {
             *self.actor_population.in_keys,
-            *self.critic_population.in_keys,
+            *critic_keys,
+            *getattr(self.extra_loss, "in_keys", ()),
             keys.action,
             keys.sample_log_prob,
             keys.advantage,
@@ -245,18 +285,30 @@ class PopulationPPO(nn.Module):
         num_samples = flat.batch_size[1]
         mb = min(self.minibatch_size, num_samples)
         sums = {k: torch.zeros(n) for k in ("loss_objective", "loss_critic", "loss_entropy", "grad_norm")}
+        extra_sums: dict[str, torch.Tensor] = {}
         steps = 0
+        limit = float("inf") if self.max_grad_norm is None else self.max_grad_norm
         for _ in range(self.num_epochs):
             perm = torch.randperm(num_samples, generator=self.generator)
             for idx in perm.split(mb):
-                out = self.loss_module(train[:, idx])
+                minibatch = train[:, idx]
+                out = self.loss_module(minibatch)
                 per_agent = {k: v.reshape(n, -1).mean(-1) for k, v in out.items() if k.startswith("loss_")}
                 loss = sum(per_agent.values()).sum()
+                if self.extra_loss is not None:
+                    extra = self._extra_terms(minibatch)
+                    loss = loss + sum(extra.values())
+                    for k, v in extra.items():
+                        extra_sums[k] = extra_sums.get(k, 0.0) + v.detach()
                 self.optimizer.zero_grad(set_to_none=True)
+                if self.critic_optimizer is not None:
+                    self.critic_optimizer.zero_grad(set_to_none=True)
                 loss.backward()
-                limit = float("inf") if self.max_grad_norm is None else self.max_grad_norm
                 norms = clip_grad_norm_per_agent(self._params, limit, n)
                 self.optimizer.step()
+                if self.critic_optimizer is not None:
+                    clip_grad_norm_per_agent(self._critic_params, limit, self.shared_critic.num_groups)
+                    self.critic_optimizer.step()
                 for k in ("loss_objective", "loss_critic", "loss_entropy"):
                     if k in per_agent:
                         sums[k] += per_agent[k].detach()
@@ -264,11 +316,29 @@ class PopulationPPO(nn.Module):
                 steps += 1
         self.num_updates += 1
         stats = {k: v / steps for k, v in sums.items()}
+        stats.update({k: (v / steps).expand(n).clone() for k, v in extra_sums.items()})
         stats.update(self._policy_stats(flat))
         stats["explained_variance"] = _explained_variance(flat)
         stats["return"] = episode_returns(data)
         stats["reward"] = data.get((NEXT, REWARD)).reshape(n, -1).mean(-1).detach()
         return TensorDict(stats, batch_size=[n])
+
+    def _extra_terms(self, minibatch: TensorDictBase) -> dict[str, torch.Tensor]:
+        out = self.extra_loss(minibatch)
+        if isinstance(out, TensorDictBase):
+            terms = {k: v for k, v in out.items() if isinstance(k, str) and k.startswith("loss_")}
+        elif isinstance(out, torch.Tensor):
+            terms = {"loss_extra": out}
+        else:
+            raise ValueError(
+                f"extra_loss: expected it to return a tensor or a TensorDict, got {type(out).__name__}."
+            )
+        for k, v in terms.items():
+            if v.numel() != 1:
+                raise ValueError(f"extra_loss: entry {k!r} has shape {list(v.shape)}, expected a scalar.")
+        if not terms:
+            raise ValueError("extra_loss: returned a TensorDict without 'loss_*' entries.")
+        return {k: v.reshape(()) for k, v in terms.items()}
 
     @torch.no_grad()
     def _policy_stats(self, flat: TensorDictBase) -> dict[str, torch.Tensor]:
@@ -306,14 +376,27 @@ class PopulationPPO(nn.Module):
                 :meth:`PopulationModule.set_agent`); ``None`` keeps the current ones (e.g. when
                 they were already replaced through the collector).
             critic: new critic parameters; ``None`` re-initialises the critic if ``reset_critic``.
-            reset_critic: re-initialise the critic when ``critic`` is not given.
+                Not allowed with a :class:`SharedCritic`.
+            reset_critic: re-initialise the critic when ``critic`` is not given. Ignored with a
+                :class:`SharedCritic`: a shared critic belongs to its group, not to the agent
+                (:meth:`SharedCritic.reset_group` resets one).
 
         After this, call the collector's ``update_policy_weights_()`` so collection uses the new
         actor (``PopulationCollector.set_agent`` does it for you).
 
         Raises:
-            ValueError: if ``agent`` is out of range or the new parameters do not fit.
+            ValueError: if ``agent`` is out of range or the new parameters do not fit, or ``critic``
+                is given with a :class:`SharedCritic`.
         """
+        if self.shared_critic is not None:
+            if critic is not None:
+                raise ValueError(
+                    "critic: agents share critics (SharedCritic); an agent has no critic of its own."
+                )
+            if actor is not None:
+                self.actor_population.set_agent(agent, actor)
+            self.optimizer.reset_agent(agent)
+            return
         if actor is not None:
             self.actor_population.set_agent(agent, actor)
         if critic is not None:
