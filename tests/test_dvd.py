@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import math
 
 import pytest
@@ -285,3 +286,30 @@ def test_bandit_bad_input_fails_early():
     bandit.sample()
     with pytest.raises(ValueError, match="score"):
         bandit.update(float("nan"))
+
+
+def test_dvd_update_spreads_the_population_and_reports_its_diagnostics(batch):
+    states = TensorDict(observation=batch["observation"].reshape(-1, 6)[::7][:20].clone(), batch_size=[20])
+    log_dets = {}
+    for coef in (0.0, 0.5):
+        ppo, dvd = dvd_ppo(4, coef, num_epochs=2, minibatch_size=32, lr=1e-3)
+        stats = ppo.update(batch.clone())
+        with torch.no_grad():
+            log_dets[coef] = dvd_log_det(dvd.embeddings(states)).item()
+        assert {"loss_diversity", "log_det", "kernel_mean"} <= set(stats.keys())
+        assert torch.isfinite(stats["log_det"]).all()
+    assert log_dets[0.5] > log_dets[0.0] + 0.8, log_dets  # measured: -4.5 vs -5.7
+
+
+def test_checkpoint_with_the_diversity_term_resumes_identically(batch):
+    ppo, _ = dvd_ppo(6, 0.1, num_epochs=1, minibatch_size=64)
+    ppo.update(batch.clone())
+    checkpoint = copy.deepcopy({"ppo": ppo.state_dict(), "optimizer": ppo.optimizer.state_dict()})
+    resumed, _ = dvd_ppo(7, 0.1, num_epochs=1, minibatch_size=64)
+    resumed.load_state_dict(checkpoint["ppo"])
+    resumed.optimizer.load_state_dict(checkpoint["optimizer"])
+    for model in (ppo, resumed):
+        model.generator = torch.Generator().manual_seed(0)
+        model.extra_loss.generator = torch.Generator().manual_seed(1)
+        model.update(batch.clone())
+    torch.testing.assert_close(resumed.actor_population.params.data, ppo.actor_population.params.data)

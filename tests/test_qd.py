@@ -329,3 +329,8 @@ def test_qd_iteration_with_novelty_reward_and_selection(batch):
     current = pool.add(population.params.data, torch.randn(N), torch.randn(N, 2))
     selected = pool.select(N, archive)
     assert replacement_slots(current.tolist(), selected.tolist()) == []  # nothing else seen yet
+
+
+def test_novelty_reward_refuses_an_archive_smaller_than_the_batch():
+    with pytest.raises(ValueError, match="capacity"):
+        outcome_novelty_reward(hand_batch(), OutcomeArchive(2, capacity=2))

@@ -218,6 +218,10 @@ def outcome_novelty_reward(
     Returns:
         A tensor of the shape of ``data[reward_key]``.
 
+    Raises:
+        ValueError: if ``archive`` is not an :class:`OutcomeArchive`, the entries are not per step, or
+            the archive's capacity is below the batch's number of outcomes (with ``update_archive``).
+
     Examples:
         >>> import torch
         >>> from tensordict import TensorDict
@@ -237,6 +241,11 @@ def outcome_novelty_reward(
         raise ValueError(f"archive: expected an OutcomeArchive, got {type(archive).__name__}")
     reward = data.get(reward_key)
     outcomes, mask = episode_outcomes(data, position_key=position_key, done_key=done_key)
+    if update_archive and archive.capacity is not None and outcomes.shape[0] > archive.capacity:
+        raise ValueError(
+            f"archive: its capacity {archive.capacity} is below the {outcomes.shape[0]} outcomes of this "
+            "batch; the batch could not be scored against itself"
+        )
     if update_archive:
         archive.add(outcomes)
     novelty = archive.novelty(outcomes, exclude_self=update_archive)

@@ -34,6 +34,7 @@ from ._stats import episode_returns
 __all__ = ["PopulationPPO"]
 
 _MASK = ("collector", "mask")
+_STAT_KEYS = ("kl", "clip_fraction", "entropy", "explained_variance", "return", "reward")
 
 #: A population-level loss term: minibatch ``[N, B]`` -> a scalar, or a tensordict of scalar ``loss_*`` entries.
 ExtraLoss = Callable[[TensorDictBase], "torch.Tensor | TensorDictBase"]
@@ -86,9 +87,10 @@ class PopulationPPO(nn.Module):
             returning a scalar tensor, or a tensordict (e.g. a TorchRL ``LossModule``'s output)
             whose scalar ``loss_*`` entries are summed, such as
             :class:`~torchrl_htse.objectives.DvDLoss`. Its gradient goes through the same
-            per-agent clipping and optimiser. Each entry's mean over the gradient steps is
-            reported in the statistics under its name (``loss_extra`` for a plain tensor), the same
-            value for every agent.
+            per-agent clipping and optimiser. The mean over the gradient steps of each scalar entry
+            (the ``loss_*`` ones and diagnostics such as DvD's ``log_det``) is reported in the
+            statistics under its name (``loss_extra`` for a plain tensor), the same value for every
+            agent.
 
     Raises:
         ValueError: if actor and critic hold different population sizes, a trainable parameter is
@@ -297,7 +299,7 @@ class PopulationPPO(nn.Module):
                 loss = sum(per_agent.values()).sum()
                 if self.extra_loss is not None:
                     extra = self._extra_terms(minibatch)
-                    loss = loss + sum(extra.values())
+                    loss = loss + sum(v for k, v in extra.items() if k.startswith("loss_"))
                     for k, v in extra.items():
                         extra_sums[k] = extra_sums.get(k, 0.0) + v.detach()
                 self.optimizer.zero_grad(set_to_none=True)
@@ -316,7 +318,10 @@ class PopulationPPO(nn.Module):
                 steps += 1
         self.num_updates += 1
         stats = {k: v / steps for k, v in sums.items()}
-        stats.update({k: (v / steps).expand(n).clone() for k, v in extra_sums.items()})
+        for k, v in extra_sums.items():
+            if k in stats or k in _STAT_KEYS:
+                raise ValueError(f"extra_loss: its entry {k!r} has the name of a PPO statistic; rename it.")
+            stats[k] = (v / steps).expand(n).clone()
         stats.update(self._policy_stats(flat))
         stats["explained_variance"] = _explained_variance(flat)
         stats["return"] = episode_returns(data)
@@ -324,9 +329,15 @@ class PopulationPPO(nn.Module):
         return TensorDict(stats, batch_size=[n])
 
     def _extra_terms(self, minibatch: TensorDictBase) -> dict[str, torch.Tensor]:
+        """The extra loss's scalar entries: ``loss_*`` ones are trained on, the others only reported."""
         out = self.extra_loss(minibatch)
         if isinstance(out, TensorDictBase):
-            terms = {k: v for k, v in out.items() if isinstance(k, str) and k.startswith("loss_")}
+            terms = {
+                k: v
+                for k, v in out.items()
+                if isinstance(k, str)
+                and (k.startswith("loss_") or (isinstance(v, torch.Tensor) and v.numel() == 1))
+            }
         elif isinstance(out, torch.Tensor):
             terms = {"loss_extra": out}
         else:
@@ -336,7 +347,7 @@ class PopulationPPO(nn.Module):
         for k, v in terms.items():
             if v.numel() != 1:
                 raise ValueError(f"extra_loss: entry {k!r} has shape {list(v.shape)}, expected a scalar.")
-        if not terms:
+        if not any(k.startswith("loss_") for k in terms):
             raise ValueError("extra_loss: returned a TensorDict without 'loss_*' entries.")
         return {k: v.reshape(()) for k, v in terms.items()}
 

@@ -28,6 +28,11 @@ class SharedCritic(TensorDictModuleBase):
     on a diversity critic (trained on the novelty reward). The grouping can change between updates
     (:meth:`set_groups`), e.g. when selection brings back agents into other slots.
 
+    Why one :class:`~torchrl_htse.population.PopulationPPO` with grouped critics rather than one
+    PopulationPPO per half: the whole population stays one stacked actor, collected by one
+    :class:`~torchrl_htse.collectors.PopulationCollector` and updated in one vectorised call, and an
+    agent can change halves from one iteration to the next by :meth:`set_groups` alone.
+
     Args:
         critics: G value networks of one architecture (TensorDict modules writing ``state_value``),
             one per group.
