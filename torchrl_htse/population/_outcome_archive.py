@@ -10,7 +10,9 @@ from tensordict.utils import NestedKey
 
 from torchrl_htse._keys import DONE, NEXT, POSITION, REWARD
 
-__all__ = ["OutcomeArchive", "episode_outcomes", "knn_novelty", "outcome_novelty_reward"]
+_MASK = ("collector", "mask")
+
+__all__ = ["OutcomeArchive", "episode_outcomes", "knn_novelty", "outcome_novelty_reward", "rollout_outcomes"]
 
 
 def _check_points(name: str, points: object, dim: int | None = None) -> torch.Tensor:
@@ -252,3 +254,46 @@ def outcome_novelty_reward(
     out = torch.zeros(data.batch_size, dtype=reward.dtype, device=reward.device)
     out[mask] = novelty.to(reward.dtype)
     return out.reshape(reward.shape)
+
+
+def rollout_outcomes(
+    rollout: TensorDictBase, *, position_key: NestedKey = (NEXT, POSITION), mask_key: NestedKey = _MASK
+) -> torch.Tensor:
+    """The outcome of each trajectory of an evaluation rollout ``[N, E, T]``: its last valid position.
+
+    The last valid step is the last one marked in ``mask_key`` (as written by
+    :meth:`~torchrl_htse.collectors.PopulationCollector.evaluate`; every step if absent). This is
+    the outcome an agent is selected on in QD-PPO (with the rollout's return, see
+    :func:`~torchrl_htse.population.rollout_returns`).
+
+    Returns:
+        ``[N, E, D]``.
+
+    Raises:
+        ValueError: if the positions are not ``[N, E, T, D]`` or a trajectory has no valid step.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl_htse.population import rollout_outcomes
+        >>> position = torch.arange(10.0).reshape(1, 1, 5, 2)
+        >>> mask = (torch.arange(5) < 3).reshape(1, 1, 5)  # the episode ended at t = 2
+        >>> rollout = TensorDict({"next": {"position": position}, "collector": {"mask": mask}}, batch_size=[1, 1, 5])
+        >>> rollout_outcomes(rollout)
+        tensor([[[4., 5.]]])
+    """
+    position = rollout.get(position_key)
+    if position.ndim != rollout.batch_dims + 1 or position.shape[:-1] != rollout.batch_size:
+        raise ValueError(
+            f"rollout: entry {position_key} has shape {list(position.shape)}, expected "
+            f"{list(rollout.batch_size)} + [D]"
+        )
+    if mask_key in rollout.keys(include_nested=True):
+        mask = rollout.get(mask_key).reshape(rollout.batch_size).bool()
+    else:
+        mask = torch.ones(rollout.batch_size, dtype=torch.bool, device=position.device)
+    steps = mask.sum(-1)
+    if (steps == 0).any():
+        raise ValueError("rollout: a trajectory has no valid step in its mask")
+    last = (steps - 1).unsqueeze(-1).unsqueeze(-1).expand(*steps.shape, 1, position.shape[-1])
+    return position.gather(-2, last).squeeze(-2)
