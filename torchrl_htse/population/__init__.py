@@ -11,7 +11,8 @@
 * Baselines. DvD-PPO: :class:`DvDBandit` (adaptive weight of
   :class:`~torchrl_htse.objectives.DvDLoss`, given to :class:`PopulationPPO` as ``extra_loss``).
   QD-PPO: :class:`SharedCritic` (critics shared by groups of agents), :class:`OutcomeArchive`,
-  :func:`knn_novelty`, :func:`episode_outcomes`, :func:`outcome_novelty_reward`, and Pareto
+  :func:`knn_novelty`, :func:`episode_outcomes`, :func:`rollout_outcomes`,
+  :func:`outcome_novelty_reward`, and Pareto
   selection over all agents seen (:class:`AgentPool`, :func:`replacement_slots`,
   :func:`non_dominated_sort`, :func:`crowding_distance`, :func:`pareto_order`).
 """
@@ -22,7 +23,13 @@ from ._agent_pool import AgentPool, replacement_slots
 from ._dvd_bandit import DvDBandit
 from ._meta_controller import MetaController, SelectionEvent, evaluation_states, trajectory_embedding
 from ._optim import PopulationAdam, clip_grad_norm_per_agent
-from ._outcome_archive import OutcomeArchive, episode_outcomes, knn_novelty, outcome_novelty_reward
+from ._outcome_archive import (
+    OutcomeArchive,
+    episode_outcomes,
+    knn_novelty,
+    outcome_novelty_reward,
+    rollout_outcomes,
+)
 from ._pareto import crowding_distance, non_dominated_sort, pareto_order
 from ._ppo import PopulationPPO
 from ._shared_critic import SharedCritic
@@ -49,4 +56,5 @@ __all__ = [
     "outcome_novelty_reward",
     "pareto_order",
     "replacement_slots",
+    "rollout_outcomes",
 ]
