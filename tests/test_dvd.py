@@ -229,6 +229,11 @@ def test_extra_loss_that_is_not_a_scalar_fails_early(batch):
         ppo.update(batch.clone())
     with pytest.raises(ValueError, match="extra_loss"):
         PopulationPPO(actor, critic, extra_loss=3.0)
+    clash = PopulationPPO(
+        actor, critic, num_epochs=1, extra_loss=lambda td: TensorDict(loss_critic=torch.zeros(()))
+    )
+    with pytest.raises(ValueError, match="loss_critic"):
+        clash.update(batch.clone())
 
 
 # --- the lambda bandit -------------------------------------------------------------------------

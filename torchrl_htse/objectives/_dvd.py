@@ -148,7 +148,10 @@ class DvDLoss(LossModule):
     :class:`~torchrl_htse.population.DvDBandit` every iteration.
 
     The term couples the agents: agent ``i``'s gradient depends on every other agent's actions on the
-    shared states. It reaches the actor's stacked parameters only (nothing else is trained).
+    shared states. It reaches the actor's stacked parameters only (nothing else is trained). Two
+    agents that act *exactly* alike get no gradient from it (the RBF kernel is flat at distance 0),
+    but any difference between them is pushed apart, the harder the closer they are. Inside
+    :class:`~torchrl_htse.population.PopulationPPO` the states are drawn afresh from every minibatch.
 
     Also returned, detached, for logging: ``log_det`` and ``kernel_mean`` (the mean off-diagonal
     entry of ``K``: 1 when all agents act alike, 0 when all are far apart).

@@ -34,7 +34,11 @@ from ._stats import episode_returns
 __all__ = ["PopulationPPO"]
 
 _MASK = ("collector", "mask")
-_STAT_KEYS = ("kl", "clip_fraction", "entropy", "explained_variance", "return", "reward")
+#: Names of the statistics :meth:`PopulationPPO.update` reports itself (an extra loss may not reuse them).
+_STAT_KEYS = frozenset(
+    {"loss_objective", "loss_critic", "loss_entropy", "grad_norm", "kl", "clip_fraction", "entropy"}
+    | {"explained_variance", "return", "reward"}
+)
 
 #: A population-level loss term: minibatch ``[N, B]`` -> a scalar, or a tensordict of scalar ``loss_*`` entries.
 ExtraLoss = Callable[[TensorDictBase], "torch.Tensor | TensorDictBase"]
@@ -272,7 +276,9 @@ class PopulationPPO(nn.Module):
         flat = data.reshape(n, -1)
         # Minibatches only carry what the loss reads (indexing every entry costs time).
         keys = self.loss_module.tensor_keys
-        critic_keys = (self.shared_critic or self.critic_population).in_keys
+        critic_keys = (
+            self.shared_critic if self.shared_critic is not None else self.critic_population
+        ).in_keys
         needed = {
             *self.actor_population.in_keys,
             *critic_keys,
@@ -318,10 +324,7 @@ class PopulationPPO(nn.Module):
                 steps += 1
         self.num_updates += 1
         stats = {k: v / steps for k, v in sums.items()}
-        for k, v in extra_sums.items():
-            if k in stats or k in _STAT_KEYS:
-                raise ValueError(f"extra_loss: its entry {k!r} has the name of a PPO statistic; rename it.")
-            stats[k] = (v / steps).expand(n).clone()
+        stats.update({k: (v / steps).expand(n).clone() for k, v in extra_sums.items()})
         stats.update(self._policy_stats(flat))
         stats["explained_variance"] = _explained_variance(flat)
         stats["return"] = episode_returns(data)
@@ -347,6 +350,8 @@ class PopulationPPO(nn.Module):
         for k, v in terms.items():
             if v.numel() != 1:
                 raise ValueError(f"extra_loss: entry {k!r} has shape {list(v.shape)}, expected a scalar.")
+            if k in _STAT_KEYS:
+                raise ValueError(f"extra_loss: its entry {k!r} has the name of a PPO statistic; rename it.")
         if not any(k.startswith("loss_") for k in terms):
             raise ValueError("extra_loss: returned a TensorDict without 'loss_*' entries.")
         return {k: v.reshape(()) for k, v in terms.items()}
