@@ -43,7 +43,13 @@ SCRIPTED = {
         "straight at goal": [list(MAZE_LAYOUT.goal)],
         **{
             f"gaps x={g1:+.1f},{g2:+.1f},{g3:+.1f}": [
-                [g1, 0.8], [g1, 1.2], [g2, 1.8], [g2, 2.2], [g3, 2.8], [g3, 3.2], list(MAZE_LAYOUT.goal)
+                [g1, 0.8],
+                [g1, 1.2],
+                [g2, 1.8],
+                [g2, 2.2],
+                [g3, 2.8],
+                [g3, 3.2],
+                list(MAZE_LAYOUT.goal),
             ]
             for g1, g2, g3 in [(0.0, 1.5, 0.6), (-1.2, -1.5, -0.6), (1.2, 1.5, -0.6)]
         },
@@ -89,7 +95,10 @@ def main(cfg: Config) -> None:
             "frames_per_s": td.numel() / seconds,
         }
         run.log(row)
-        summary.setdefault(task, {})[name] = {**row, "route_names": sorted({env.routes[c] for c in classes.tolist()})}
+        summary.setdefault(task, {})[name] = {
+            **row,
+            "route_names": sorted({env.routes[c] for c in classes.tolist()}),
+        }
         shown = positions[: min(n, 16)]
         fig = plot_trajectories(layout, shown, title=f"{task}: {name}")
         save_figure(fig, run.figure_path(f"{task}_{name.replace(' ', '_').replace(',', '_')}.png"))
@@ -97,8 +106,10 @@ def main(cfg: Config) -> None:
     run.write_json("summary.json", summary)
     for task, rows in summary.items():
         for name, row in rows.items():
-            print(f"{task:5s} {name:28s} return {row['mean_return']:9.1f}  success {row['success_rate']:.2f}  "
-                  f"routes {row['route_names']}")
+            print(
+                f"{task:5s} {name:28s} return {row['mean_return']:9.1f}  success {row['success_rate']:.2f}  "
+                f"routes {row['route_names']}"
+            )
     print(f"run directory: {run.path}")
 
 

@@ -57,9 +57,16 @@ def main(cfg: Config) -> dict:
         cfg, [z_actor.clone_with_fixed_z(torch.zeros(cfg.z_dim)).module[0] for _ in range(cfg.num_agents)]
     )
     controller = MetaController(
-        z_actor, vae, population.collector, population.ppo,
-        num_keep=cfg.num_keep, interval=cfg.selection_interval, theta=cfg.theta, window=cfg.window,
-        route_class=population.collector.eval_env.route_class, eval_seed=cfg.seed + 1,
+        z_actor,
+        vae,
+        population.collector,
+        population.ppo,
+        num_keep=cfg.num_keep,
+        interval=cfg.selection_interval,
+        theta=cfg.theta,
+        window=cfg.window,
+        route_class=population.collector.eval_env.route_class,
+        eval_seed=cfg.seed + 1,
         generator=torch.Generator().manual_seed(cfg.seed + 4),
     )
     report = PopulationReport(run, population.collector.eval_env, eval_seed=cfg.seed + 1)
@@ -76,7 +83,11 @@ def main(cfg: Config) -> dict:
             before = report.snapshot(iteration, population.collector)
             event = controller.select_and_mutate(iteration, before.rollout)
             report.record_selection(
-                iteration, event.kept, event.mutated, [e.to_dict() for e in controller.events], **{"select/log_det": event.log_det}
+                iteration,
+                event.kept,
+                event.mutated,
+                [e.to_dict() for e in controller.events],
+                **{"select/log_det": event.log_det},
             )
         report.evaluate(iteration, population.collector)
         run.checkpoint(iteration, population=population, controller=controller, report=report)

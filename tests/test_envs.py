@@ -29,7 +29,15 @@ MAZE_GREEDY = [list(MAZE_LAYOUT.goal)]
 
 def maze_route(gap1: float, gap2: float, gap3: float) -> list[list[float]]:
     """Waypoints through the given gap x-positions of the three MAZE walls."""
-    return [[gap1, 0.8], [gap1, 1.2], [gap2, 1.8], [gap2, 2.2], [gap3, 2.8], [gap3, 3.2], list(MAZE_LAYOUT.goal)]
+    return [
+        [gap1, 0.8],
+        [gap1, 1.2],
+        [gap2, 1.8],
+        [gap2, 2.2],
+        [gap3, 2.8],
+        [gap3, 3.2],
+        list(MAZE_LAYOUT.goal),
+    ]
 
 
 def path_length(positions: torch.Tensor) -> torch.Tensor:
@@ -68,7 +76,9 @@ def test_starts_in_start_region_at_rest():
     env = PointEnv(256, seed=3)
     td = env.reset()
     pos = td["position"]
-    assert (pos >= torch.tensor(POINT_LAYOUT.start_low)).all() and (pos <= torch.tensor(POINT_LAYOUT.start_high)).all()
+    assert (pos >= torch.tensor(POINT_LAYOUT.start_low)).all() and (
+        pos <= torch.tensor(POINT_LAYOUT.start_high)
+    ).all()
     assert pos.std(0).min() > 0.01, "start positions should be random"
     assert (td["observation"][:, 3:] == 0).all()
 
@@ -147,7 +157,9 @@ def test_point_going_round_beats_greedy_return():
     greedy = waypoint_rollout(env, torch.tensor(POINT_GREEDY))["next", "reward"].sum((-2, -1))
     env = PointEnv(8, seed=0)
     td = waypoint_rollout(env, torch.tensor(ABOVE))
-    alive = ~td["next", "done"].cumsum(-2).bool() | td["next", "done"]  # steps up to and including the first done
+    alive = (
+        ~td["next", "done"].cumsum(-2).bool() | td["next", "done"]
+    )  # steps up to and including the first done
     round_trip = (td["next", "reward"] * alive).sum((-2, -1))
     assert (round_trip > greedy).all()
 
@@ -195,7 +207,12 @@ def test_walls_are_never_crossed():
     for box in MAZE_LAYOUT.walls:
         assert not box.contains(pos).any(), f"a random walk went inside {box}"
     x0, x1, y0, y1 = MAZE_LAYOUT.arena
-    assert (pos[:, 0] > x0).all() and (pos[:, 0] < x1).all() and (pos[:, 1] > y0).all() and (pos[:, 1] < y1).all()
+    assert (
+        (pos[:, 0] > x0).all()
+        and (pos[:, 0] < x1).all()
+        and (pos[:, 1] > y0).all()
+        and (pos[:, 1] < y1).all()
+    )
 
 
 def test_action_is_clipped_to_unit_box():

@@ -25,8 +25,16 @@ def build(num_keep=2, theta=0.5, interval=3, seed=0):
         PointEnv((N, E), seed=0), actor, frames_per_batch=N * E * 20, eval_env=PointEnv((N, 1), seed=1)
     )
     controller = MetaController(
-        z_actor, vae, collector, ppo, num_keep=num_keep, interval=interval, theta=theta, window=20,
-        route_class=PointEnv.route_class, generator=torch.Generator().manual_seed(seed),
+        z_actor,
+        vae,
+        collector,
+        ppo,
+        num_keep=num_keep,
+        interval=interval,
+        theta=theta,
+        window=20,
+        route_class=PointEnv.route_class,
+        generator=torch.Generator().manual_seed(seed),
     )
     return controller
 
@@ -55,7 +63,9 @@ def test_initialised_agent_acts_like_the_z_aligned_policy():
     with set_exploration_type(ExplorationType.DETERMINISTIC):
         population = controller.collector.policy(TensorDict(observation=obs, batch_size=[N, 5]))["action"]
         for i in range(N):
-            direct = controller.z_actor(TensorDict(observation=obs[i], z=z[i].expand(5, 8), batch_size=[5]))["action"]
+            direct = controller.z_actor(TensorDict(observation=obs[i], z=z[i].expand(5, 8), batch_size=[5]))[
+                "action"
+            ]
             torch.testing.assert_close(population[i], direct, atol=1e-5, rtol=1e-5)
     controller.collector.shutdown()
 
@@ -120,11 +130,23 @@ def test_state_dict_round_trip():
 def test_bad_arguments():
     controller = build()
     with pytest.raises(ValueError, match="num_keep"):
-        MetaController(controller.z_actor, controller.vae, controller.collector, controller.ppo, num_keep=0, interval=1)
+        MetaController(
+            controller.z_actor, controller.vae, controller.collector, controller.ppo, num_keep=0, interval=1
+        )
     with pytest.raises(ValueError, match="theta"):
-        MetaController(controller.z_actor, controller.vae, controller.collector, controller.ppo, num_keep=1, interval=1, theta=1.0)
+        MetaController(
+            controller.z_actor,
+            controller.vae,
+            controller.collector,
+            controller.ppo,
+            num_keep=1,
+            interval=1,
+            theta=1.0,
+        )
     with pytest.raises(ValueError, match="interval"):
-        MetaController(controller.z_actor, controller.vae, controller.collector, controller.ppo, num_keep=1, interval=0)
+        MetaController(
+            controller.z_actor, controller.vae, controller.collector, controller.ppo, num_keep=1, interval=0
+        )
     controller.collector.shutdown()
 
 
@@ -146,7 +168,9 @@ def test_evaluation_states_pads_after_the_episode():
 
     obs = torch.arange(10.0).view(2, 1, 5, 1).expand(2, 1, 5, 1).clone()
     mask = torch.tensor([[True] * 5, [True, True, False, False, False]]).view(2, 1, 5)
-    td = TensorDict({"observation": obs, ("next", "observation"): obs + 1, ("collector", "mask"): mask}, [2, 1, 5])
+    td = TensorDict(
+        {"observation": obs, ("next", "observation"): obs + 1, ("collector", "mask"): mask}, [2, 1, 5]
+    )
     states, lengths = evaluation_states(td)
     assert lengths.tolist() == [6, 3]
     assert states[0, :, 0].tolist() == [0, 1, 2, 3, 4, 5]

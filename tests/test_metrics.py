@@ -111,9 +111,13 @@ def test_vendi_score_counts_effective_trajectories():
 
 def test_vendi_score_is_invariant_to_order_and_sees_route_diversity():
     env = PointEnv(2, seed=0)
-    above = waypoint_rollout(env, torch.tensor([[-0.5, 0.7], [0.5, 0.7], [0.7, 0.0]]), 120)["next", "position"]
+    above = waypoint_rollout(env, torch.tensor([[-0.5, 0.7], [0.5, 0.7], [0.7, 0.0]]), 120)[
+        "next", "position"
+    ]
     env = PointEnv(2, seed=0)
-    below = waypoint_rollout(env, torch.tensor([[-0.5, -0.7], [0.5, -0.7], [0.7, 0.0]]), 120)["next", "position"]
+    below = waypoint_rollout(env, torch.tensor([[-0.5, -0.7], [0.5, -0.7], [0.7, 0.0]]), 120)[
+        "next", "position"
+    ]
     t = min(above.shape[1], below.shape[1])
     mixed = torch.cat([above[:, :t], below[:, :t]])
     same = torch.cat([above[:, :t], above[:, :t]])
@@ -129,7 +133,9 @@ def test_population_metrics_of_scripted_population():
         "greedy": [[0.7, 0.0]],
     }
     waypoints = torch.nn.utils.rnn.pad_sequence(
-        [torch.tensor(routes[k]) for k in ["above", "below", "greedy", "greedy"]], batch_first=True, padding_value=0
+        [torch.tensor(routes[k]) for k in ["above", "below", "greedy", "greedy"]],
+        batch_first=True,
+        padding_value=0,
     )
     # pad shorter routes by repeating their last waypoint
     for i, k in enumerate(["above", "below", "greedy", "greedy"]):

@@ -80,7 +80,9 @@ def test_best_trajectories_draws_the_k_best(tmp_path):
     from torchrl_htse.plotting import plot_best_trajectories
 
     returns = torch.tensor([-5.0, -1.0, -3.0, -2.0])
-    fig = plot_best_trajectories(MAZE_LAYOUT, torch.rand(4, 10, 2), returns, k=2, lengths=torch.tensor([10, 4, 10, 6]))
+    fig = plot_best_trajectories(
+        MAZE_LAYOUT, torch.rand(4, 10, 2), returns, k=2, lengths=torch.tensor([10, 4, 10, 6])
+    )
     lines = fig.axes[0].lines
     assert [line.get_label() for line in lines] == ["agent 1 (-1.0)", "agent 3 (-2.0)"]
     assert [len(line.get_xdata()) for line in lines] == [4, 6]
@@ -90,7 +92,9 @@ def test_best_trajectories_draws_the_k_best(tmp_path):
 def test_reward_curves_mark_mutations():
     from torchrl_htse.plotting import plot_reward_curves
 
-    fig = plot_reward_curves(torch.arange(0, 100, 10), -torch.rand(10, 4) * 100, mutations=[(50, [1, 3])], signed_log_scale=True)
+    fig = plot_reward_curves(
+        torch.arange(0, 100, 10), -torch.rand(10, 4) * 100, mutations=[(50, [1, 3])], signed_log_scale=True
+    )
     ax = fig.axes[0]
     assert len(ax.lines) == 4 + 1
     assert sum(len(c.get_offsets()) for c in ax.collections) == 2

@@ -112,12 +112,16 @@ def grid_archive_scores(
     """
     returns = _check_vector(returns, "returns").to(torch.float64)
     if final_positions.shape != (returns.shape[0], 2):
-        raise ValueError(f"final_positions must have shape [N, 2] = {(returns.shape[0], 2)}, got {tuple(final_positions.shape)}")
+        raise ValueError(
+            f"final_positions must have shape [N, 2] = {(returns.shape[0], 2)}, got {tuple(final_positions.shape)}"
+        )
     if (returns < offset).any():
         raise ValueError(f"offset ({offset}) must not exceed any return (min {returns.min().item()})")
     cell = grid_cells(final_positions, arena, cells)
     total = cells[0] * cells[1]
-    best = torch.full((total,), -math.inf, dtype=torch.float64).scatter_reduce(0, cell, returns, reduce="amax")
+    best = torch.full((total,), -math.inf, dtype=torch.float64).scatter_reduce(
+        0, cell, returns, reduce="amax"
+    )
     occupied = torch.isfinite(best)
     qd = (best[occupied] - offset).sum().item()
     return {"coverage": occupied.sum().item() / total, "qd_score": qd, "normalized_qd_score": qd / total}
@@ -283,7 +287,9 @@ def population_metrics(
         "routes": distinct_routes(route_classes),
         "routes_successful": distinct_routes(route_classes, mask=reached_goal.bool()),
     }
-    metrics.update(grid_archive_scores(final, returns, layout.arena, cells=cells, offset=worst_return(layout)))
+    metrics.update(
+        grid_archive_scores(final, returns, layout.arena, cells=cells, offset=worst_return(layout))
+    )
     if n >= 2:
         metrics.update(trajectory_distance_stats(positions))
         metrics["vendi_score"] = vendi_score(positions, lengths=lengths)

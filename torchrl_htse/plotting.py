@@ -11,13 +11,13 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import torch  # noqa: E402
-from matplotlib.axes import Axes  # noqa: E402
-from matplotlib.figure import Figure  # noqa: E402
-from matplotlib.patches import Circle, Rectangle  # noqa: E402
+import matplotlib.pyplot as plt
+import torch
+from matplotlib.axes import Axes
+from matplotlib.figure import Figure
+from matplotlib.patches import Circle, Rectangle
 
-from .envs._layout import NavigationLayout  # noqa: E402
+from .envs._layout import NavigationLayout
 
 
 def draw_layout(ax: Axes, layout: NavigationLayout) -> Axes:
@@ -76,7 +76,9 @@ def plot_trajectories(
     if positions.ndim != 3 or positions.shape[-1] != 2:
         raise ValueError(f"positions must have shape [B, T, 2], got {tuple(positions.shape)}")
     if labels is not None and len(labels) != positions.shape[0]:
-        raise ValueError(f"labels must have one entry per trajectory ({positions.shape[0]}), got {len(labels)}")
+        raise ValueError(
+            f"labels must have one entry per trajectory ({positions.shape[0]}), got {len(labels)}"
+        )
     if ax is None:
         _, ax = plt.subplots(figsize=(5, 5))
     draw_layout(ax, layout)
@@ -135,7 +137,9 @@ def plot_best_trajectories(
     positions = torch.as_tensor(positions).detach().cpu()
     returns = torch.as_tensor(returns).detach().cpu()
     if returns.shape != positions.shape[:1]:
-        raise ValueError(f"returns must have one entry per trajectory ({positions.shape[0]}), got {tuple(returns.shape)}")
+        raise ValueError(
+            f"returns must have one entry per trajectory ({positions.shape[0]}), got {tuple(returns.shape)}"
+        )
     best = returns.argsort(descending=True)[: min(k, len(returns))]
     if ax is None:
         _, ax = plt.subplots(figsize=(5, 5))
@@ -239,8 +243,12 @@ def plot_population_snapshots(
             width = 2.6 if i == highlight else 1.0
             ax.plot(traj[:, 0], traj[:, 1], color=f"C{i % 10}", linewidth=width, label=f"agent {i}")
             if i == highlight:
-                ax.annotate("", xy=tuple(traj[-1].tolist()), xytext=(traj[-1, 0].item() - 0.3, traj[-1, 1].item() + 0.3),
-                            arrowprops={"arrowstyle": "->", "color": "black"})
+                ax.annotate(
+                    "",
+                    xy=tuple(traj[-1].tolist()),
+                    xytext=(traj[-1, 0].item() - 0.3, traj[-1, 1].item() + 0.3),
+                    arrowprops={"arrowstyle": "->", "color": "black"},
+                )
         ax.set_title(name)
     axes[0][-1].legend(fontsize=6, loc="best")
     return fig

@@ -32,11 +32,18 @@ class Box:
     def contains(self, xy: np.ndarray, margin: float = 0.0) -> np.ndarray:
         """Whether points ``[..., 2]`` lie inside the box grown by ``margin``."""
         xy = np.asarray(xy)
-        return (np.abs(xy[..., 0] - self.x) <= self.hx + margin) & (np.abs(xy[..., 1] - self.y) <= self.hy + margin)
+        return (np.abs(xy[..., 0] - self.x) <= self.hx + margin) & (
+            np.abs(xy[..., 1] - self.y) <= self.hy + margin
+        )
 
 
 def horizontal_wall_with_gaps(
-    y: float, x_min: float, x_max: float, gap_centres: tuple[float, ...], gap_width: float, half_thickness: float
+    y: float,
+    x_min: float,
+    x_max: float,
+    gap_centres: tuple[float, ...],
+    gap_width: float,
+    half_thickness: float,
 ) -> tuple[Box, ...]:
     """Split the segment ``[x_min, x_max]`` at height ``y`` into wall boxes that leave the given gaps open.
 

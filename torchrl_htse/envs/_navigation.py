@@ -100,13 +100,17 @@ class NavigationEnv(EnvBase):
 
     def route_class(self, positions: torch.Tensor) -> torch.Tensor:
         """Map trajectories ``[..., T, 2]`` to the index of the route they took (see :attr:`routes`)."""
-        raise NotImplementedError(f"{type(self).__name__} defines no route classes for layout {self.layout.name!r}")
+        raise NotImplementedError(
+            f"{type(self).__name__} defines no route classes for layout {self.layout.name!r}"
+        )
 
     def _make_specs(self) -> None:
         b = self.batch_size
         self.observation_spec = Composite(
             {
-                K.OBSERVATION: Unbounded(shape=(*b, len(OBSERVATION_FIELDS)), dtype=torch.float32, device=self.device),
+                K.OBSERVATION: Unbounded(
+                    shape=(*b, len(OBSERVATION_FIELDS)), dtype=torch.float32, device=self.device
+                ),
                 K.POSITION: Unbounded(shape=(*b, 2), dtype=torch.float32, device=self.device),
             },
             shape=b,
@@ -129,7 +133,10 @@ class NavigationEnv(EnvBase):
         obs = np.zeros((self._num, len(OBSERVATION_FIELDS)), dtype=np.float32)
         obs[:, 0:2] = sim.position
         obs[:, 3:5] = sim.velocity
-        return {K.OBSERVATION: self._tensor(obs, len(OBSERVATION_FIELDS)), K.POSITION: self._tensor(obs[:, :2].copy(), 2)}
+        return {
+            K.OBSERVATION: self._tensor(obs, len(OBSERVATION_FIELDS)),
+            K.POSITION: self._tensor(obs[:, :2].copy(), 2),
+        }
 
     def _reset(self, tensordict: TensorDictBase | None, **kwargs) -> TensorDictBase:
         mask = None

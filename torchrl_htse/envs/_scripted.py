@@ -38,7 +38,9 @@ def waypoint_rollout(
     if waypoints.ndim == 2:
         waypoints = waypoints.expand(*batch, *waypoints.shape)
     if waypoints.ndim < 2 or waypoints.shape[-1] != 2 or waypoints.shape[:-2] != batch:
-        raise ValueError(f"waypoints must have shape [W, 2] or [*{tuple(batch)}, W, 2], got {tuple(waypoints.shape)}")
+        raise ValueError(
+            f"waypoints must have shape [W, 2] or [*{tuple(batch)}, W, 2], got {tuple(waypoints.shape)}"
+        )
     step_size = env.simulator.max_speed * env.simulator.dt
     last = waypoints.shape[-2] - 1
     index = torch.zeros(batch, dtype=torch.long)
@@ -53,4 +55,6 @@ def waypoint_rollout(
         td.set(K.ACTION, ((target - pos) / step_size).clamp(-1.0, 1.0))
         return td
 
-    return env.rollout(max_steps or env.max_steps, policy, break_when_all_done=True, break_when_any_done=False)
+    return env.rollout(
+        max_steps or env.max_steps, policy, break_when_all_done=True, break_when_any_done=False
+    )

@@ -21,7 +21,9 @@ from ._stats import rollout_returns
 _MASK = ("collector", "mask")
 
 
-def evaluation_states(rollout: TensorDictBase, observation_key=OBSERVATION) -> tuple[torch.Tensor, torch.Tensor]:
+def evaluation_states(
+    rollout: TensorDictBase, observation_key=OBSERVATION
+) -> tuple[torch.Tensor, torch.Tensor]:
     """States ``s_0..s_L`` of each agent's first evaluation episode, padded after its end.
 
     Args:
@@ -45,7 +47,11 @@ def evaluation_states(rollout: TensorDictBase, observation_key=OBSERVATION) -> t
     obs = rollout.get(observation_key)  # [N, T, F]
     next_obs = rollout.get((NEXT, observation_key))
     n, t = rollout.batch_size
-    mask = rollout.get(_MASK) if _MASK in rollout.keys(include_nested=True) else torch.ones(n, t, dtype=torch.bool)
+    mask = (
+        rollout.get(_MASK)
+        if _MASK in rollout.keys(include_nested=True)
+        else torch.ones(n, t, dtype=torch.bool)
+    )
     steps = mask.sum(-1)  # valid transitions per agent
     if (steps < 1).any():
         raise ValueError("rollout: every agent needs at least one valid step in ('collector', 'mask')")
@@ -205,7 +211,7 @@ class MetaController:
             rollout, returns = self.evaluate()
         else:
             returns = rollout_returns(rollout)[:, 0]
-        states, lengths = evaluation_states(rollout, self.z_actor.observation_key)
+        states, _ = evaluation_states(rollout, self.z_actor.observation_key)
         embedding = trajectory_embedding(self.vae, states, self.window)
         result = select(returns, embedding, self.num_keep, self.theta)
         kept = sorted(result.index.tolist())
@@ -238,12 +244,17 @@ class MetaController:
 
     def state_dict(self) -> dict[str, Any]:
         """Codes, generator state and selection history, for checkpoints."""
-        return {"z": self.z.clone(), "generator": self.generator.get_state(), "events": [e.to_dict() for e in self.events]}
+        return {
+            "z": self.z.clone(),
+            "generator": self.generator.get_state(),
+            "events": [e.to_dict() for e in self.events],
+        }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         """Restore what :meth:`state_dict` saved (the agents' weights are restored with the collector's policy)."""
         self.z.copy_(state["z"])
         self.generator.set_state(state["generator"])
         self.events = [
-            SelectionEvent(**{**e, "new_z": {int(k): v for k, v in e["new_z"].items()}}) for e in state["events"]
+            SelectionEvent(**{**e, "new_z": {int(k): v for k, v in e["new_z"].items()}})
+            for e in state["events"]
         ]
