@@ -40,6 +40,8 @@ class Config(HTSEConfig):
     """task: point or maze"""
     selection_interval: int = 50
     """M, iterations between selections (paper: 50 on POINT)"""
+    exploration_scale: float = 0.3
+    """initial action-noise scale of every new agent (behaviour cloning fits the mean only)"""
 
 
 def main(cfg: Config) -> dict:
@@ -67,7 +69,7 @@ def main(cfg: Config) -> dict:
         window=cfg.window,
         route_class=population.collector.eval_env.route_class,
         eval_seed=cfg.seed + 1,
-        generator=torch.Generator().manual_seed(cfg.seed + 4),
+        generator=torch.Generator().manual_seed(cfg.seed + 4), exploration_scale=cfg.exploration_scale,
     )
     report = PopulationReport(run, population.collector.eval_env, eval_seed=cfg.seed + 1)
     first = run.restore(resumed, population=population, controller=controller, report=report)

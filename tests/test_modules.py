@@ -414,3 +414,17 @@ def test_fixed_z_clones_drive_a_population_actor():
     with set_exploration_type(ExplorationType.RANDOM):
         sampled = population(TensorDict(observation=observation, batch_size=[3, 4]))
     assert sampled[_keys.ACTION_LOG_PROB].shape == (3, 4)
+
+
+def test_fixed_z_clone_with_exploration_scale_keeps_the_mean_and_sets_a_constant_scale():
+    actor = ZConditionedActor(observation_dim=6, action_dim=2)
+    z = torch.randn(8)
+    plain = actor.clone_with_fixed_z(z)
+    quiet = actor.clone_with_fixed_z(z, exploration_scale=0.3)
+    td = TensorDict(observation=torch.randn(50, 6), batch_size=[50])
+    a, b = plain.module[0](td.clone()), quiet.module[0](td.clone())
+    torch.testing.assert_close(a["loc"], b["loc"])
+    torch.testing.assert_close(b["scale"], torch.full_like(b["scale"], 0.3), atol=1e-4, rtol=1e-4)
+    assert any(p.requires_grad for p in quiet.parameters()), "the scale stays trainable"
+    with pytest.raises(ValueError, match="exploration_scale"):
+        actor.clone_with_fixed_z(z, exploration_scale=0.0)

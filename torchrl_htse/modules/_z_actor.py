@@ -42,6 +42,21 @@ class _ZConditionedNet(nn.Module):
         return self.extractor(self.mlp(observation, z))
 
 
+def _set_constant_scale(net: _ZConditionedNet, action_dim: int, scale: float) -> None:
+    """Make ``net``'s scale output the constant ``scale``: zero the scale rows of the last layer, set their bias."""
+    if not scale > 0:
+        raise ValueError(f"exploration_scale must be > 0, got {scale!r}")
+    last = [m for m in net.mlp.modules() if isinstance(m, nn.Linear)][-1]
+    low, high = torch.tensor(-20.0), torch.tensor(20.0)
+    mapping = net.extractor.scale_mapping
+    for _ in range(60):  # bisection on the extractor's increasing scale mapping
+        mid = (low + high) / 2
+        low, high = (mid, high) if mapping(mid) < scale else (low, mid)
+    with torch.no_grad():
+        last.weight[action_dim:] = 0.0
+        last.bias[action_dim:] = (low + high) / 2
+
+
 class _FixedZNet(nn.Module):
     """A z-conditioned network with its ``z`` held as a buffer: reads the observation only.
 
@@ -149,7 +164,11 @@ class ZConditionedActor(ProbabilisticActor):
         self.return_log_prob = return_log_prob
 
     def clone_with_fixed_z(
-        self, z: torch.Tensor, *, return_log_prob: bool | None = None
+        self,
+        z: torch.Tensor,
+        *,
+        return_log_prob: bool | None = None,
+        exploration_scale: float | None = None,
     ) -> ProbabilisticActor:
         """A plain per-agent actor: a copy of this actor's weights with ``z`` fixed; it reads the state only.
 
@@ -162,6 +181,11 @@ class ZConditionedActor(ProbabilisticActor):
 
         Keyword Args:
             return_log_prob: whether the clone writes ``action_log_prob``; defaults to this actor's setting.
+            exploration_scale: if given, the clone's ``scale`` starts as this constant (state-independent,
+                still trainable through the scale head's bias) instead of the cloned head's output.
+                Behaviour cloning fits only the deterministic action, so the cloned scale is whatever the
+                head happens to give (about 1 before the tanh, which drowns the cloned behaviour in noise
+                when RL fine-tuning starts); a smaller constant lets PPO refine the behaviour it was given.
 
         Returns:
             A ``ProbabilisticActor`` with ``in_keys == [observation_key]`` and the same output keys.
@@ -170,8 +194,10 @@ class ZConditionedActor(ProbabilisticActor):
             raise TypeError(f"z must be a torch.Tensor, got {type(z).__name__}")
         if z.shape != (self.z_dim,):
             raise ValueError(f"z must have shape ({self.z_dim},), got {tuple(z.shape)}")
-        net = self.module[0].module
-        fixed = _FixedZNet(copy.deepcopy(net), z.detach().clone().to(next(net.parameters()).dtype))
+        net = copy.deepcopy(self.module[0].module)
+        if exploration_scale is not None:
+            _set_constant_scale(net, self.action_dim, exploration_scale)
+        fixed = _FixedZNet(net, z.detach().clone().to(next(net.parameters()).dtype))
         module = TensorDictModule(
             fixed, in_keys=[self.observation_key], out_keys=[self.loc_key, self.scale_key]
         )

@@ -137,6 +137,8 @@ class MetaController:
         route_class: optional map from positions ``[N, T, 2]`` to route classes, recorded in the events.
         eval_seed: seed of the evaluation rollouts (the same starts at every selection).
         generator: random generator of the ``z`` samples.
+        exploration_scale: initial action-noise scale of every (re)initialised agent, see
+            :meth:`ZConditionedActor.clone_with_fixed_z`; ``None`` keeps the cloned head's scale.
     """
 
     def __init__(
@@ -153,6 +155,7 @@ class MetaController:
         route_class: Callable[[torch.Tensor], torch.Tensor] | None = None,
         eval_seed: int = 0,
         generator: torch.Generator | None = None,
+        exploration_scale: float | None = None,
     ) -> None:
         n = collector.num_agents
         if ppo.num_agents != n:
@@ -175,6 +178,7 @@ class MetaController:
         self.route_class = route_class
         self.eval_seed = eval_seed
         self.generator = generator if generator is not None else torch.Generator().manual_seed(0)
+        self.exploration_scale = exploration_scale
         self.z = torch.zeros(n, z_actor.z_dim)
         self.events: list[SelectionEvent] = []
 
@@ -185,8 +189,12 @@ class MetaController:
     def assign(self, agent: int, z: torch.Tensor) -> None:
         """Make ``agent`` the z-aligned policy with ``z`` fixed, with a fresh critic and optimiser state."""
         self.z[agent] = z
-        self.collector.set_agent(agent, self.z_actor.clone_with_fixed_z(z))
+        self.collector.set_agent(agent, self.agent_from_z(z))
         self.ppo.reset_agent(agent)
+
+    def agent_from_z(self, z: torch.Tensor):
+        """The z-aligned policy with ``z`` fixed: a new agent (:meth:`ZConditionedActor.clone_with_fixed_z`)."""
+        return self.z_actor.clone_with_fixed_z(z, exploration_scale=self.exploration_scale)
 
     def initialize(self) -> torch.Tensor:
         """Give every agent its own ``z_i ~ N(0, I)``; returns the codes ``[N, d]``."""
