@@ -10,7 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass, fields
 from pathlib import Path
 
-TASKS: tuple[str, ...] = ("point", "maze")
+TASKS: tuple[str, ...] = ("point", "maze", "intersection")
 
 
 @dataclass
@@ -18,7 +18,7 @@ class PopulationConfig:
     """What every population algorithm here (HTSE, DvD-PPO, QD-PPO) is configured by."""
 
     env: str = "point"
-    """task: point or maze"""
+    """task: point, maze or intersection"""
     num_agents: int = 10
     """N, the population size (paper: 10)"""
     envs_per_agent: int = 16
@@ -86,7 +86,7 @@ class HTSEConfig(PopulationConfig):
     data_frames: int = 320_000
     """frames the data policy collects into the trajectory dataset"""
     window: int = 50
-    """T, steps of a trajectory window of the embedding model (paper: 50 POINT/MAZE)"""
+    """T, steps of a trajectory window of the embedding model (paper: 50 POINT/MAZE, 30 intersection)"""
     dataset_capacity: int = 20_000
     """most trajectory windows kept"""
     embedding_steps: int = 600

@@ -7,27 +7,75 @@ from dataclasses import dataclass
 from functools import partial
 
 import torch
+from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
+from torchrl.envs import BatchSizeTransform, EnvBase, ParallelEnv, TransformedEnv
 from torchrl.modules import MLP, ValueOperator
 
 from torchrl_htse.collectors import PopulationCollector, PopulationModule, make_population_actor
-from torchrl_htse.envs import MazeEnv, NavigationEnv, PointEnv
+from torchrl_htse.envs import MAZE_LAYOUT, POINT_LAYOUT, IntersectionEnv, MazeEnv, NavigationEnv, PointEnv
 from torchrl_htse.population import PopulationPPO
 
 from ._config import TASKS, PopulationConfig
 
 _TASK_ENVS: dict[str, type[NavigationEnv]] = {"point": PointEnv, "maze": MazeEnv}
 
+#: How the recipes run the intersection task: env steps of 0.3 s (3 SUMO steps of 0.1 s, each checked
+#: for collisions), so that the embedding model's T = 30 steps cover the approach and the crossing,
+#: and episodes of at most 80 steps (24 s: time to wait for the last crossing car and still reach the goal).
+INTERSECTION_TASK: dict[str, int | float] = {"step_length": 0.1, "frame_skip": 3, "max_steps": 80}
 
-def make_task_env(task: str, num_envs: int | tuple[int, ...], seed: int | None = None) -> NavigationEnv:
-    """The batched environment of ``task`` (``"point"`` or ``"maze"``).
+#: Tasks whose simulator runs once per process (libsumo): :func:`make_population` builds their
+#: evaluation environment in a worker process.
+ONE_SIMULATION_PER_PROCESS: tuple[str, ...] = ("intersection",)
+
+
+def _reshape(tensordict: TensorDictBase, shape: tuple[int, ...]) -> TensorDictBase:
+    return tensordict.reshape(shape)
+
+
+def _max_steps(task: str) -> int:
+    if task == "intersection":
+        return INTERSECTION_TASK["max_steps"]
+    return {"point": POINT_LAYOUT, "maze": MAZE_LAYOUT}[task].max_steps
+
+
+def make_task_env(
+    task: str, num_envs: int | tuple[int, ...], seed: int | None = None, *, in_worker: bool = False
+) -> EnvBase:
+    """The batched environment of ``task`` (``"point"``, ``"maze"`` or ``"intersection"``).
+
+    The intersection runs as :data:`INTERSECTION_TASK` says (its ``dt`` is 0.3 s). libsumo allows
+    one simulation per process, so a process holds one live intersection environment; with
+    ``in_worker=True`` the environment is built and stepped in a worker process instead (a
+    :class:`~torchrl.envs.ParallelEnv` of one worker given a plain callable, reshaped back to
+    ``num_envs``), which lets a second one live beside this process's own.
+
+    Args:
+        task: one of :data:`TASKS`.
+        num_envs: batch size, an int or a shape such as ``(agents, envs_per_agent)``.
+        seed: seed of the environment.
+
+    Keyword Args:
+        in_worker: build and step the environment in a worker process.
 
     Examples:
         >>> make_task_env("maze", (2, 3), seed=0).batch_size
         torch.Size([2, 3])
+        >>> env = make_task_env("intersection", (2, 1), seed=0)  # SUMO starts at the first reset
+        >>> env.batch_size, env.dt, env.max_steps
+        (torch.Size([2, 1]), 0.30000000000000004, 80)
     """
-    if task not in _TASK_ENVS:
+    if task not in TASKS:
         raise ValueError(f"task must be one of {TASKS}, got {task!r}")
+    if in_worker:
+        shape = (num_envs,) if isinstance(num_envs, int) else tuple(num_envs)
+        worker = ParallelEnv(1, partial(make_task_env, task, shape, seed), mp_start_method="spawn")
+        env = TransformedEnv(worker, BatchSizeTransform(reshape_fn=partial(_reshape, shape=shape)))
+        env.max_steps = _max_steps(task)  # the worker's episode length, without asking the worker
+        return env
+    if task == "intersection":
+        return IntersectionEnv(num_envs, seed=seed, **INTERSECTION_TASK)
     return _TASK_ENVS[task](num_envs, seed=seed)
 
 
@@ -64,7 +112,9 @@ def make_population(cfg: PopulationConfig, nets: Sequence[TensorDictModuleBase])
     """A population of ``len(nets)`` PPO agents on ``cfg.env``, one loc/scale network each.
 
     Collection runs on ``[N, E]`` environments seeded from ``cfg.seed``; deterministic evaluation runs on
-    its own ``[N, 1]`` environment seeded from ``cfg.seed + 1``.
+    its own ``[N, 1]`` environment seeded from ``cfg.seed + 1`` (in a worker process for the tasks of
+    :data:`ONE_SIMULATION_PER_PROCESS`: the intersection's collection keeps this process's one SUMO
+    simulation, and evaluation, a few short rollouts per selection interval, pays the inter-process step).
     """
     n = len(nets)
     if n != cfg.num_agents:
@@ -85,6 +135,8 @@ def make_population(cfg: PopulationConfig, nets: Sequence[TensorDictModuleBase])
         env,
         actor,
         frames_per_batch=cfg.frames_per_iteration,
-        eval_env=partial(make_task_env, cfg.env, (n, 1), cfg.seed + 1),
+        eval_env=partial(
+            make_task_env, cfg.env, (n, 1), cfg.seed + 1, in_worker=cfg.env in ONE_SIMULATION_PER_PROCESS
+        ),
     )
     return Population(actor=actor, critic=critic, collector=collector, ppo=ppo)
