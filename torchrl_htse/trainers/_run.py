@@ -45,7 +45,8 @@ class RecipeRun:
     * a fresh run creates ``cfg.runs/<name>-<time>/`` and writes ``config.json``;
     * ``cfg.resume = <run dir>`` reopens that directory, takes its saved config (the command line's
       other flags are ignored, so the resumed run is the same run) and :meth:`resume_state` returns its
-      last checkpoint; CSV rows logged after that checkpoint are dropped, so curves do not repeat;
+      last checkpoint; CSV rows (metrics, evaluations, selections) logged after that checkpoint are
+      dropped, so curves do not repeat;
     * :meth:`log` appends to ``metrics.csv`` (training) or ``eval.csv`` (evaluations), and to wandb with
       ``cfg.wandb`` (offline unless ``cfg.wandb_mode`` says otherwise);
     * :meth:`save` writes the checkpoint atomically.
@@ -86,7 +87,7 @@ class RecipeRun:
         state = self.dir.load_checkpoint(CHECKPOINT)
         if state is None:
             return None
-        for file in ("metrics.csv", "eval.csv"):
+        for file in ("metrics.csv", "eval.csv", "selections.csv"):
             truncate_rows(self.path / file, "iteration", state["iteration"])
         return state
 
