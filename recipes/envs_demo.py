@@ -36,8 +36,8 @@ class Config:
 SCRIPTED = {
     "point": {
         "straight at goal": [list(POINT_LAYOUT.goal)],
-        "round above": [[-0.5, 0.7], [0.5, 0.7], list(POINT_LAYOUT.goal)],
-        "round below": [[-0.5, -0.7], [0.5, -0.7], list(POINT_LAYOUT.goal)],
+        "round above": [[-0.75, 0.7], [0.25, 0.7], list(POINT_LAYOUT.goal)],
+        "round below": [[-0.75, -0.7], [0.25, -0.7], list(POINT_LAYOUT.goal)],
     },
     "maze": {
         "straight at goal": [list(MAZE_LAYOUT.goal)],

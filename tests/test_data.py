@@ -41,7 +41,7 @@ def point_rollout():
     env = PointEnv(4, seed=0)
     random = env.rollout(200, break_when_any_done=False)
     scripted_env = PointEnv(2, seed=1)
-    scripted = waypoint_rollout(scripted_env, torch.tensor([[-0.5, 0.7], [0.5, 0.7], [0.7, 0.0]]), 200)
+    scripted = waypoint_rollout(scripted_env, torch.tensor([[-0.75, 0.7], [0.25, 0.7], [0.7, 0.0]]), 200)
     return random, scripted
 
 

@@ -21,8 +21,8 @@ from torchrl_htse.envs import (
     waypoint_rollout,
 )
 
-ABOVE = [[-0.5, 0.7], [0.5, 0.7], [0.7, 0.0]]
-BELOW = [[-0.5, -0.7], [0.5, -0.7], [0.7, 0.0]]
+ABOVE = [[-0.75, 0.7], [0.25, 0.7], [0.7, 0.0]]
+BELOW = [[-0.75, -0.7], [0.25, -0.7], [0.7, 0.0]]
 POINT_GREEDY = [list(POINT_LAYOUT.goal)]
 MAZE_GREEDY = [list(MAZE_LAYOUT.goal)]
 
@@ -135,7 +135,7 @@ def test_point_straight_at_goal_is_trapped():
     assert pos.shape[-2] == POINT_LAYOUT.max_steps
     # stuck against the back of the cup, inside it
     final = pos[:, -1]
-    assert (final[:, 0] < 0.3).all() and (final[:, 1].abs() < 0.5).all()
+    assert (final[:, 0] < 0.0).all() and (final[:, 1].abs() < 0.5).all()
     assert (env.route_class(pos) == POINT_ROUTES.index("did not pass")).all()
 
 

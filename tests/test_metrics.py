@@ -111,11 +111,11 @@ def test_vendi_score_counts_effective_trajectories():
 
 def test_vendi_score_is_invariant_to_order_and_sees_route_diversity():
     env = PointEnv(2, seed=0)
-    above = waypoint_rollout(env, torch.tensor([[-0.5, 0.7], [0.5, 0.7], [0.7, 0.0]]), 120)[
+    above = waypoint_rollout(env, torch.tensor([[-0.75, 0.7], [0.25, 0.7], [0.7, 0.0]]), 120)[
         "next", "position"
     ]
     env = PointEnv(2, seed=0)
-    below = waypoint_rollout(env, torch.tensor([[-0.5, -0.7], [0.5, -0.7], [0.7, 0.0]]), 120)[
+    below = waypoint_rollout(env, torch.tensor([[-0.75, -0.7], [0.25, -0.7], [0.7, 0.0]]), 120)[
         "next", "position"
     ]
     t = min(above.shape[1], below.shape[1])
@@ -128,8 +128,8 @@ def test_vendi_score_is_invariant_to_order_and_sees_route_diversity():
 
 def test_population_metrics_of_scripted_population():
     routes = {
-        "above": [[-0.5, 0.7], [0.5, 0.7], [0.7, 0.0]],
-        "below": [[-0.5, -0.7], [0.5, -0.7], [0.7, 0.0]],
+        "above": [[-0.75, 0.7], [0.25, 0.7], [0.7, 0.0]],
+        "below": [[-0.75, -0.7], [0.25, -0.7], [0.7, 0.0]],
         "greedy": [[0.7, 0.0]],
     }
     waypoints = torch.nn.utils.rnn.pad_sequence(

@@ -62,7 +62,7 @@ def test_grade_rollout_of_scripted_agents():
 
     env = PointEnv((2, 1), seed=0)
     routes = torch.stack(
-        [torch.tensor([[-0.5, 0.7], [0.5, 0.7], [0.7, 0.0]]), torch.tensor([[0.7, 0.0], [0.7, 0.0], [0.7, 0.0]])]
+        [torch.tensor([[-0.75, 0.7], [0.25, 0.7], [0.7, 0.0]]), torch.tensor([[0.7, 0.0], [0.7, 0.0], [0.7, 0.0]])]
     )[:, None]
     td = waypoint_rollout(env, routes)
     done = td["next", "done"].squeeze(-1)

@@ -8,11 +8,13 @@ from ._layout import Box, NavigationLayout
 from ._navigation import NavigationEnv
 from ._routes import first_crossing_index
 
-#: x of the cup's back wall (the side facing the goal).
-_CUP_BACK_X = 0.3
+#: x of the cup's back wall (the side facing the goal). The agent trapped against it is 0.8 from the goal
+#: (about -130 over 200 steps), three times the return of going round (about -45): deceptive, but with
+#: a clear optimum.
+_CUP_BACK_X = 0.0
 #: Half-height of the cup (its arms lie at y = +-_CUP_HALF_HEIGHT).
 _CUP_HALF_HEIGHT = 0.5
-_CUP_FRONT_X = -0.3
+_CUP_FRONT_X = -0.5
 _T = 0.05  # half-thickness of the walls
 
 POINT_LAYOUT = NavigationLayout(
@@ -39,7 +41,7 @@ POINT_ROUTES: tuple[str, ...] = ("did not pass", "above", "below")
 def point_route_class(positions: torch.Tensor) -> torch.Tensor:
     """Which way round the cup each trajectory went: 0 did not pass, 1 above, 2 below.
 
-    A trajectory has passed the wall once it is beyond the cup's back wall (``x > 0.3 + wall``);
+    A trajectory has passed the wall once it is beyond the cup's back wall (``x > 0 + wall``);
     its class is the side (sign of y) at the first such step. Symmetric about ``y = 0``, so the two
     ways round are equally long.
 
@@ -53,7 +55,7 @@ def point_route_class(positions: torch.Tensor) -> torch.Tensor:
         >>> t = torch.linspace(0, 1, 50)
         >>> above = torch.stack([-0.8 + 1.6 * t, 0.8 * torch.sin(torch.pi * t)], -1)
         >>> below = above * torch.tensor([1.0, -1.0])
-        >>> stuck = torch.stack([-0.8 + t, 0 * t], -1)
+        >>> stuck = torch.stack([-0.8 + 0.6 * t, 0 * t], -1)
         >>> point_route_class(torch.stack([above, below, stuck])).tolist()
         [1, 2, 0]
     """

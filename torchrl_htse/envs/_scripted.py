@@ -29,7 +29,7 @@ def waypoint_rollout(
     Examples:
         >>> from torchrl_htse.envs import PointEnv
         >>> env = PointEnv(2, seed=0)
-        >>> td = waypoint_rollout(env, torch.tensor([[-0.5, 0.7], [0.5, 0.7], [0.7, 0.0]]))
+        >>> td = waypoint_rollout(env, torch.tensor([[-0.75, 0.7], [0.25, 0.7], [0.7, 0.0]]))
         >>> bool(td["next", "terminated"].any(-2).all()), env.route_class(td["next", "position"]).tolist()
         (True, [1, 1])
     """
