@@ -88,3 +88,60 @@ def test_htse_maze_runs_end_to_end(tmp_path):
     assert config["env"] == "maze"
     summary = json.loads((run / "summary.json").read_text())
     assert all(" | " in route for route in summary["routes"]), "MAZE route names, one per agent"
+
+
+TINY_BASELINE = [
+    "--num-agents", "4", "--envs-per-agent", "2", "--steps-per-iteration", "100",
+    "--eval-interval", "2", "--checkpoint-interval", "2", "--no-progress",
+]  # fmt: skip
+
+
+def test_dvd_ppo_runs_end_to_end_and_resumes(tmp_path):
+    result = run_recipe("dvd_ppo.py", *TINY_BASELINE, "--adaptive-lambda", "--iterations", "4", "--runs", str(tmp_path))
+    assert result.returncode == 0, result.stderr[-3000:]
+    (run,) = tmp_path.iterdir()
+    assert run.name.startswith("dvd_ppo_point-")
+    for name in ["config.json", "metrics.csv", "eval.csv", "summary.json", "checkpoints/last.pt"]:
+        assert (run / name).exists(), name
+    assert {p.name for p in (run / "figures").iterdir()} == {"best_trajectories.png", "reward_curves.png"}
+    header = (run / "metrics.csv").read_text().splitlines()[0].split(",")
+    assert {"train/dvd_lambda", "train/log_det", "train/kernel_mean", "train/loss_diversity"} <= set(header)
+    summary = json.loads((run / "summary.json").read_text())
+    assert set(summary["final"]) >= {"median_return", "success_rate", "routes", "qd_score", "vendi_score"}
+    assert summary["selection"].startswith("none") and sum(summary["lambda_arms_played"].values()) == 4
+
+    config = json.loads((run / "config.json").read_text())
+    config["iterations"] = 6
+    (run / "config.json").write_text(json.dumps(config))
+    result = run_recipe("dvd_ppo.py", "--resume", str(run))
+    assert result.returncode == 0, result.stderr[-3000:]
+    iterations = [int(line.split(",")[0]) for line in (run / "metrics.csv").read_text().splitlines()[1:]]
+    assert iterations == [1, 2, 3, 4, 5, 6]
+    assert sum(json.loads((run / "summary.json").read_text())["lambda_arms_played"].values()) == 6
+
+
+def test_qd_ppo_maze_runs_end_to_end_with_a_selection_every_iteration(tmp_path):
+    result = run_recipe("qd_ppo.py", *TINY_BASELINE, "--env", "maze", "--iterations", "3", "--runs", str(tmp_path))
+    assert result.returncode == 0, result.stderr[-3000:]
+    (run,) = tmp_path.iterdir()
+    assert run.name.startswith("qd_ppo_maze-")
+    assert {p.name for p in (run / "figures").iterdir()} == {
+        "best_trajectories.png", "reward_curves.png", "selection_snapshots.png"
+    }  # fmt: skip
+    selections = json.loads((run / "selections.json").read_text())
+    assert [s["iteration"] for s in selections] == [1, 2, 3]
+    for s in selections:
+        assert sorted(s["kept"] + s["mutated"]) == [0, 1, 2, 3]
+        assert sorted(s["quality"] + s["diversity"]) == [0, 1, 2, 3] and len(s["diversity"]) == 2
+    assert selections[-1]["pool_size"] == 12
+    assert len((run / "selections.csv").read_text().splitlines()) == 1 + 3
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["selection"].startswith("Pareto") and summary["selections"] == 3
+    assert all(" | " in route for route in summary["routes"]), "MAZE route names, one per agent"
+
+
+def test_baseline_recipes_refuse_bad_config(tmp_path):
+    result = run_recipe("dvd_ppo.py", "--dvd-lambda", "-1", "--runs", str(tmp_path))
+    assert result.returncode != 0 and "dvd_lambda" in result.stderr
+    result = run_recipe("qd_ppo.py", "--novelty-k", "0", "--runs", str(tmp_path))
+    assert result.returncode != 0 and "novelty_k" in result.stderr
