@@ -1,0 +1,142 @@
+"""The trainers on the intersection task: task env (in a worker process too), grading, report figures.
+
+SUMO is started only where a test needs it, and closed; the autouse fixture checks that no simulation
+is left running in this process.
+"""
+
+from __future__ import annotations
+
+import json
+from types import SimpleNamespace
+
+import libsumo
+import pytest
+import torch
+from tensordict import TensorDict
+
+from torchrl_htse.envs import INTERSECTION_STYLES, CrossingTraffic, IntersectionEnv, scripted_rollout
+from torchrl_htse.trainers import (
+    ARENA_METRICS,
+    INTERSECTION_TASK,
+    TASKS,
+    HTSEConfig,
+    PopulationReport,
+    RecipeRun,
+    grade_intersection_rollout,
+    grade_rollout,
+    make_task_env,
+)
+
+LATE = CrossingTraffic(cars=2, first_arrival=(6.5, 9.0))  # always safe to rush ahead of it
+#: two cars in the junction just when a blind rush gets there (as many cars as LATE, so rollouts stack)
+ON_TIME = CrossingTraffic(cars=2, first_arrival=(4.8, 5.0), headway=(0.6, 0.8))
+
+
+@pytest.fixture(autouse=True)
+def sumo_is_released():
+    assert not libsumo.isLoaded(), "a previous test left SUMO running"
+    yield
+    loaded = libsumo.isLoaded()
+    if loaded:
+        libsumo.close()
+    assert not loaded, "the test left SUMO running"
+
+
+def as_evaluation(td: TensorDict) -> TensorDict:
+    """A scripted rollout ``[N, T]`` laid out as PopulationCollector.evaluate returns it: ``[N, 1, T]`` with a mask."""
+    done = td["next", "done"].squeeze(-1).long()
+    td.set(("collector", "mask"), (done.cumsum(-1) - done) == 0)
+    return td[:, None]
+
+
+def cat_evaluations(*tds: TensorDict) -> TensorDict:
+    """Evaluation rollouts ``[n_i, 1, T_i]`` joined along agents, the shorter ones padded with their last step (masked)."""
+    t = max(td.shape[-1] for td in tds)
+    padded = []
+    for td in tds:
+        steps = td.shape[-1]
+        td = torch.cat([td, td[..., -1:].expand(*td.shape[:-1], t - steps)], -1) if steps < t else td.clone()
+        td["collector", "mask"][..., steps:] = False
+        padded.append(td)
+    return torch.cat(padded, 0)
+
+
+def scripted(driver: str, traffic: CrossingTraffic, n: int = 3, seed: int = 0) -> TensorDict:
+    with IntersectionEnv(n, traffic=traffic, seed=seed, frame_skip=INTERSECTION_TASK["frame_skip"]) as env:
+        return as_evaluation(scripted_rollout(env, driver))
+
+
+def test_config_knows_the_intersection_and_keeps_window_50():
+    assert "intersection" in TASKS
+    cfg = HTSEConfig(env="intersection")
+    cfg.validate()
+    assert cfg.window == 50, "the default stays POINT/MAZE's; the intersection recipe sets 30"
+
+
+def test_make_task_env_intersection_in_process_and_in_a_worker_give_the_same_episodes():
+    env = make_task_env("intersection", (2, 1), seed=3)
+    assert isinstance(env, IntersectionEnv) and env.dt == pytest.approx(0.3) and env.max_steps == 80
+    assert not env.started, "SUMO starts at the first reset, not when the env is built"
+    worker = make_task_env("intersection", (2, 1), seed=3, in_worker=True)
+    try:
+        assert worker.batch_size == torch.Size([2, 1]) and worker.max_steps == 80
+        there = worker.rollout(10, lambda td: td.set("action", torch.ones(2, 1, 1)))
+        assert not libsumo.isLoaded(), "the worker's simulation is not this process's"
+        here = env.rollout(10, lambda td: td.set("action", torch.ones(2, 1, 1)))  # so this one can start here
+        torch.testing.assert_close(here["next", "traffic_position"], there["next", "traffic_position"])
+        torch.testing.assert_close(here["next", "position"], there["next", "position"])
+    finally:
+        env.close()
+        worker.close()
+    with pytest.raises(ValueError, match="task"):
+        make_task_env("highway", 2)
+
+
+def test_rush_ahead_of_late_traffic_succeeds():
+    ev = grade_intersection_rollout(scripted("rush", LATE))
+    assert [ev.route_names[c] for c in ev.route_classes.tolist()] == ["rush"] * 3
+    assert ev.reached_goal.all() and ev.task == "intersection"
+    m = ev.metrics
+    assert m["success_rate"] == 1.0 and m["collision_rate"] == 0.0
+    assert m["routes"] == m["routes_successful"] == 1 and m["style_rush"] == 3 and m["style_wait"] == 0
+    assert not set(ARENA_METRICS) & set(m), "no arena on the intersection: no grid coverage or QD-score"
+    assert (ev.returns < 0).all() and m["median_return"] == ev.returns.median().item()
+
+
+def test_blind_rush_into_dense_traffic_is_a_collision_not_a_success():
+    td = scripted("rush", CrossingTraffic.dense())
+    assert td["next", "terminated"].any(), "a collision terminates the episode"
+    ev = grade_rollout(td, env=None)  # the intersection is recognised from its rollout
+    assert ev.route_classes.tolist() == [INTERSECTION_STYLES.index("collision")] * 3
+    assert not ev.reached_goal.any()
+    assert ev.metrics["collision_rate"] == 1.0 and ev.metrics["success_rate"] == 0.0
+    assert ev.metrics["routes_successful"] == 0
+
+
+def test_waiting_is_graded_wait_and_differs_from_rushing_in_time():
+    wait = scripted("wait", CrossingTraffic(cars=2, first_arrival=(5.0, 9.0)))
+    ev = grade_intersection_rollout(wait)
+    assert ev.metrics["style_wait"] == 3 and ev.metrics["success_rate"] == 1.0
+    # one rusher and one waiter: the same path, at different times, count as two trajectories
+    mixed = grade_intersection_rollout(cat_evaluations(scripted("rush", LATE, n=1), wait[:1]))
+    assert mixed.metrics["routes"] == 2 and mixed.metrics["vendi_score"] > 1.2
+
+
+def test_grade_rollout_refuses_what_it_cannot_grade():
+    td = TensorDict({("next", "position"): torch.zeros(2, 1, 3, 2)}, [2, 1, 3])
+    with pytest.raises(ValueError, match="env"):
+        grade_rollout(td, env=None)
+
+
+def test_report_draws_the_intersection_figures(tmp_path):
+    rollout = cat_evaluations(scripted("rush", LATE, n=2), scripted("rush", ON_TIME, n=2))
+    collector = SimpleNamespace(evaluate=lambda seed: rollout, eval_env=None)
+    run = RecipeRun(HTSEConfig(env="intersection", runs=tmp_path, progress=False), "htse_intersection")
+    report = PopulationReport(run, None, eval_seed=1)
+    report.evaluate(10, collector, force=True)
+    summary = report.finish(collector)
+    figures = {p.name for p in (run.path / "figures").iterdir()}
+    assert figures == {"reward_curves.png", "speeds.png", "style_rush.png", "style_collision.png"}
+    assert summary["routes"] == ["rush", "rush", "collision", "collision"]
+    assert summary["final"]["collision_rate"] == 0.5
+    assert json.loads((run.path / "summary.json").read_text())["final"]["style_rush"] == 2
