@@ -145,3 +145,37 @@ def test_baseline_recipes_refuse_bad_config(tmp_path):
     assert result.returncode != 0 and "dvd_lambda" in result.stderr
     result = run_recipe("qd_ppo.py", "--novelty-k", "0", "--runs", str(tmp_path))
     assert result.returncode != 0 and "novelty_k" in result.stderr
+
+
+def test_htse_intersection_runs_end_to_end_and_resumes(tmp_path):
+    tiny = [*TINY_HTSE, "--data-frames", "3200", "--steps-per-iteration", "40"]
+    result = run_recipe("htse_intersection.py", *tiny, "--iterations", "2", "--runs", str(tmp_path))
+    assert result.returncode == 0, result.stderr[-3000:]
+    (run,) = tmp_path.iterdir()
+    assert run.name.startswith("htse_intersection-")
+    config = json.loads((run / "config.json").read_text())
+    assert config["env"] == "intersection" and config["window"] == 30 and config["selection_interval"] == 2
+    figures = {p.name for p in (run / "figures").iterdir()}
+    assert {"reward_curves.png", "speeds.png"} <= figures and "best_trajectories.png" not in figures
+    summary = json.loads((run / "summary.json").read_text())
+    assert {f"style_{name}.png" for name in summary["routes"]} == figures - {"reward_curves.png", "speeds.png"}
+    assert set(summary["routes"]) <= {"rush", "wait", "cruise", "collision", "stall"} and len(summary["routes"]) == 4
+    assert {"collision_rate", "success_rate", "routes", "vendi_score"} <= set(summary["final"])
+    assert "qd_score" not in summary["final"], "no arena on the intersection"
+    assert "select/style_stall" in (run / "selections.csv").read_text().splitlines()[0]
+
+    # resume with a longer budget: training goes on from iteration 2, the earlier stages are not redone
+    config["iterations"] = 4
+    (run / "config.json").write_text(json.dumps(config))
+    data_rows = (run / "data.csv").read_text()
+    result = run_recipe("htse_intersection.py", "--resume", str(run))
+    assert result.returncode == 0, result.stderr[-3000:]
+    iterations = [int(line.split(",")[0]) for line in (run / "metrics.csv").read_text().splitlines()[1:]]
+    assert iterations == [1, 2, 3, 4]
+    assert (run / "data.csv").read_text() == data_rows
+    assert [s["iteration"] for s in json.loads((run / "selections.json").read_text())] == [2, 4]
+
+
+def test_htse_intersection_refuses_another_task(tmp_path):
+    result = run_recipe("htse_intersection.py", "--env", "point", "--runs", str(tmp_path))
+    assert result.returncode != 0 and "env" in result.stderr
