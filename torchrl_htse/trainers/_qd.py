@@ -232,9 +232,12 @@ class ParetoSelection:
         return event
 
     def state_dict(self) -> dict[str, Any]:
+        # the pool's agents are views of the batch they were added with: clone each, so that a checkpoint
+        # holds every kept agent's own parameters rather than its whole batch
+        pool = self.pool.state_dict()
         return {
             "archive": self.archive.state_dict(),
-            "pool": self.pool.state_dict(),
+            "pool": {**pool, "params": [p.clone() for p in pool["params"]]},
             "generator": self.generator.get_state(),
             "events": [e.to_dict() for e in self.events],
         }
