@@ -83,7 +83,7 @@ class HTSEConfig(PopulationConfig):
 
     data_envs: int = 32
     """environments of the novelty-seeking data policy"""
-    data_frames: int = 320_000
+    data_frames: int = 640_000
     """frames the data policy collects into the trajectory dataset"""
     window: int = 50
     """T, steps of a trajectory window of the embedding model (paper: 50 POINT/MAZE, 30 intersection)"""
