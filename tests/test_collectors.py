@@ -31,15 +31,6 @@ from torchrl_htse.envs import PointEnv
 N, E = 3, 4
 
 
-@pytest.fixture(autouse=True, scope="module")
-def one_torch_thread():
-    """Small vmapped networks run faster on one thread, and the machine is shared (mujoco threads too)."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
-
 # --- top-level factories (worker processes start with spawn and pickle them by reference) ---------
 def make_net(obs_dim: int = 6, act_dim: int = 2) -> TensorDictModule:
     mlp = nn.Sequential(nn.Linear(obs_dim, 16), nn.Tanh(), nn.Linear(16, 2 * act_dim), NormalParamExtractor())

@@ -280,24 +280,17 @@ def test_novelty_policy_covers_more_than_random_and_passes_the_wall_both_ways():
     def coverage(positions):
         return grid_cells(positions.reshape(-1, 2), POINT_LAYOUT.arena, (20, 20)).unique().numel() / 400
 
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
-        dataset = TrajectoryDataset(window=50, capacity=100_000)
-        policy = NoveltySearchPolicy(
-            PointEnv(32, seed=0), dataset, rollout_steps=200, lr=1e-3, entropy_coef=1e-2, minibatch_size=512
-        )
-        episodes = []
-        for _ in range(100):
-            policy.step()
-            episodes.append(policy.last_rollout[_keys.POSITION])
-        episodes = torch.cat(episodes)
-        random_env = PointEnv(32, seed=0)
-        random = torch.cat(
-            [random_env.rollout(200, break_when_any_done=False)[_keys.POSITION] for _ in range(100)]
-        )
-    finally:
-        torch.set_num_threads(threads)
+    dataset = TrajectoryDataset(window=50, capacity=100_000)
+    policy = NoveltySearchPolicy(
+        PointEnv(32, seed=0), dataset, rollout_steps=200, lr=1e-3, entropy_coef=1e-2, minibatch_size=512
+    )
+    episodes = []
+    for _ in range(100):
+        policy.step()
+        episodes.append(policy.last_rollout[_keys.POSITION])
+    episodes = torch.cat(episodes)
+    random_env = PointEnv(32, seed=0)
+    random = torch.cat([random_env.rollout(200, break_when_any_done=False)[_keys.POSITION] for _ in range(100)])
     assert coverage(episodes) > coverage(random) + 0.15
     assert coverage(dataset.positions()) > coverage(random) + 0.15
     routes = torch.bincount(point_route_class(episodes), minlength=3)

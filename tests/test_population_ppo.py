@@ -28,15 +28,6 @@ from torchrl_htse.population import (
 N, E, T = 3, 4, 32
 
 
-@pytest.fixture(autouse=True, scope="module")
-def one_torch_thread():
-    """Small vmapped networks run faster on one thread, and the machine is shared (mujoco threads too)."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
-
 def make_net() -> TensorDictModule:
     mlp = nn.Sequential(nn.Linear(6, 16), nn.Tanh(), nn.Linear(16, 4), NormalParamExtractor())
     return TensorDictModule(mlp, ["observation"], ["loc", "scale"])
