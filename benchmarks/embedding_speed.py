@@ -14,13 +14,12 @@ Prints a table and writes ``benchmarks/results/embedding_speed.json``. Each figu
 from __future__ import annotations
 
 import argparse
-import json
-import platform
 import statistics
 import time
 from pathlib import Path
 
 import torch
+from _results import write_results
 from tensordict import TensorDict
 
 from torchrl_htse.modules import TrajectoryVAE, ZConditionedActor
@@ -99,22 +98,14 @@ def main() -> None:
             f"{row['fit_teacher_forcing_trajectories_per_s']:>16.0f} {row['embed_trajectories_per_s']:>13.0f} "
             f"{1e3 * row['fit_step_s']:>12.0f}"
         )
-    payload = {
-        "benchmark": "embedding_speed",
-        "batch": args.batch,
-        "steps": args.steps,
-        "repeats": args.repeats,
-        "torch_threads": torch.get_num_threads(),
-        "torch": torch.__version__,
-        "machine": {
-            "processor": platform.processor() or platform.machine(),
-            "python": platform.python_version(),
-        },
-        "results": rows,
-    }
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(payload, indent=2))
-    print(f"wrote {args.out}")
+    write_results(
+        args.out,
+        "embedding_speed",
+        rows,
+        batch=args.batch,
+        steps=args.steps,
+        repeats=args.repeats,
+    )
 
 
 if __name__ == "__main__":

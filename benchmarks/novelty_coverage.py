@@ -14,12 +14,11 @@ table and writes ``benchmarks/results/novelty_coverage.json``. Run: ``python ben
 from __future__ import annotations
 
 import argparse
-import json
-import platform
 import time
 from pathlib import Path
 
 import torch
+from _results import write_results
 
 from torchrl_htse.data import NoveltySearchPolicy, TrajectoryDataset
 from torchrl_htse.envs import POINT_LAYOUT, POINT_ROUTES, PointEnv, point_route_class
@@ -98,22 +97,15 @@ def main() -> None:
             f"{row['policy']:>24} {row['frames']:>8} {row['coverage']:>9.3f} {routes['above']:>6} "
             f"{routes['below']:>6} {row['seconds']:>8.1f}"
         )
-    payload = {
-        "benchmark": "novelty_coverage",
-        "envs": args.envs,
-        "iterations": args.iterations,
-        "seed": args.seed,
-        "grid": list(CELLS),
-        "torch_threads": torch.get_num_threads(),
-        "machine": {
-            "processor": platform.processor() or platform.machine(),
-            "python": platform.python_version(),
-        },
-        "results": rows,
-    }
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(payload, indent=2))
-    print(f"wrote {args.out}")
+    write_results(
+        args.out,
+        "novelty_coverage",
+        rows,
+        envs=args.envs,
+        iterations=args.iterations,
+        seed=args.seed,
+        grid=list(CELLS),
+    )
 
 
 if __name__ == "__main__":
