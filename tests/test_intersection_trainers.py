@@ -92,6 +92,27 @@ def test_make_task_env_intersection_in_process_and_in_a_worker_give_the_same_epi
         make_task_env("highway", 2)
 
 
+def test_worker_env_plays_one_episode_per_copy_when_copies_end_at_different_times():
+    """The collector's evaluation: break_when_all_done steps only unfinished copies (a partial step)."""
+
+    def policy(td):  # copy 0 rushes (ends early), copy 1 stands still until truncation
+        return td.set("action", torch.tensor([[[1.0]], [[-1.0]]]))
+
+    env = make_task_env("intersection", (2, 1), seed=0)
+    worker = make_task_env("intersection", (2, 1), seed=0, in_worker=True)
+    try:
+        there = worker.rollout(80, policy, break_when_all_done=True, auto_reset=True)
+        here = env.rollout(80, policy, break_when_all_done=True, auto_reset=True)
+    finally:
+        worker.close()
+        env.close()
+    done = there["next", "done"].squeeze(-1)
+    assert there.shape == here.shape == torch.Size([2, 1, 80]) and done[0, 0].any() and done[1, 0, -1]
+    first = int(done[0, 0].nonzero()[0])
+    assert first < 79, "copy 0 finished while copy 1 went on"
+    torch.testing.assert_close(there["next", "position"][:, :, : first + 1], here["next", "position"][:, :, : first + 1])
+
+
 def test_rush_ahead_of_late_traffic_succeeds():
     ev = grade_intersection_rollout(scripted("rush", LATE))
     assert [ev.route_names[c] for c in ev.route_classes.tolist()] == ["rush"] * 3

@@ -9,7 +9,7 @@ from functools import partial
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
-from torchrl.envs import BatchSizeTransform, EnvBase, ParallelEnv, TransformedEnv
+from torchrl.envs import BatchSizeTransform, Compose, EnvBase, ParallelEnv, Transform, TransformedEnv
 from torchrl.modules import MLP, ValueOperator
 
 from torchrl_htse.collectors import PopulationCollector, PopulationModule, make_population_actor
@@ -32,6 +32,20 @@ ONE_SIMULATION_PER_PROCESS: tuple[str, ...] = ("intersection",)
 
 def _reshape(tensordict: TensorDictBase, shape: tuple[int, ...]) -> TensorDictBase:
     return tensordict.reshape(shape)
+
+
+class _StepWholeBatch(Transform):
+    """Drops the partial-step mask (``"_step"``) on its way to a one-worker ParallelEnv.
+
+    ``rollout(..., break_when_all_done=True)`` asks to step only the copies that are not done yet, and a
+    ParallelEnv can only leave out whole workers. Our task envs step every copy anyway (the batch is
+    one simulation) and the collector masks what comes after an episode's end, so the worker steps
+    its whole batch, as the same env does in this process.
+    """
+
+    def _inv_call(self, tensordict: TensorDictBase) -> TensorDictBase:
+        tensordict.pop("_step", None)
+        return tensordict
 
 
 def _max_steps(task: str) -> int:
@@ -63,15 +77,17 @@ def make_task_env(
         >>> make_task_env("maze", (2, 3), seed=0).batch_size
         torch.Size([2, 3])
         >>> env = make_task_env("intersection", (2, 1), seed=0)  # SUMO starts at the first reset
-        >>> env.batch_size, env.dt, env.max_steps
-        (torch.Size([2, 1]), 0.30000000000000004, 80)
+        >>> env.batch_size, round(env.dt, 2), env.max_steps
+        (torch.Size([2, 1]), 0.3, 80)
     """
     if task not in TASKS:
         raise ValueError(f"task must be one of {TASKS}, got {task!r}")
     if in_worker:
         shape = (num_envs,) if isinstance(num_envs, int) else tuple(num_envs)
         worker = ParallelEnv(1, partial(make_task_env, task, shape, seed), mp_start_method="spawn")
-        env = TransformedEnv(worker, BatchSizeTransform(reshape_fn=partial(_reshape, shape=shape)))
+        env = TransformedEnv(
+            worker, Compose(BatchSizeTransform(reshape_fn=partial(_reshape, shape=shape)), _StepWholeBatch())
+        )
         env.max_steps = _max_steps(task)  # the worker's episode length, without asking the worker
         return env
     if task == "intersection":
