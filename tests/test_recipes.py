@@ -80,10 +80,11 @@ def test_htse_recipe_refuses_bad_config(tmp_path):
 
 
 def test_htse_maze_runs_end_to_end(tmp_path):
-    result = run_recipe("htse_maze.py", *TINY_HTSE, "--iterations", "2", "--runs", str(tmp_path))
+    result = run_recipe("htse_maze.py", *TINY_HTSE, "--iterations", "2", "--wandb", "--runs", str(tmp_path))
     assert result.returncode == 0, result.stderr[-3000:]
     (run,) = tmp_path.iterdir()
     assert run.name.startswith("htse_maze-")
+    assert list((run / "wandb").glob("offline-run-*")), "--wandb logs offline into the run directory"
     config = json.loads((run / "config.json").read_text())
     assert config["env"] == "maze"
     summary = json.loads((run / "summary.json").read_text())
