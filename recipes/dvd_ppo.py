@@ -11,8 +11,11 @@
 
     python recipes/dvd_ppo.py --help
     python recipes/dvd_ppo.py --env maze --iterations 100
+    python recipes/dvd_ppo.py --env intersection --steps-per-iteration 160  # HTSE's setting there
     python recipes/dvd_ppo.py --adaptive-lambda
     python recipes/dvd_ppo.py --resume runs/dvd_ppo_point-<time>
+
+``--env`` is point, maze or intersection (graded by driving style there, as HTSE is).
 
 Writes ``runs/dvd_ppo_<env>-<time>/``: config.json, metrics.csv (per iteration, with
 ``train/dvd_lambda``, ``train/log_det``, ``train/kernel_mean``), eval.csv (per evaluation),

@@ -11,7 +11,10 @@
 
     python recipes/qd_ppo.py --help
     python recipes/qd_ppo.py --env maze --iterations 100
+    python recipes/qd_ppo.py --env intersection --steps-per-iteration 160  # HTSE's setting there
     python recipes/qd_ppo.py --resume runs/qd_ppo_point-<time>
+
+``--env`` is point, maze or intersection (graded by driving style there, as HTSE is).
 
 Writes ``runs/qd_ppo_<env>-<time>/``: config.json, metrics.csv (per iteration, with the novelty
 reward's ``train/novelty_mean`` and ``train/archive_size``), eval.csv (per evaluation),
