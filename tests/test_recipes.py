@@ -180,3 +180,27 @@ def test_htse_intersection_runs_end_to_end_and_resumes(tmp_path):
 def test_htse_intersection_refuses_another_task(tmp_path):
     result = run_recipe("htse_intersection.py", "--env", "point", "--runs", str(tmp_path))
     assert result.returncode != 0 and "env" in result.stderr
+
+
+TINY_BASELINE_INTERSECTION = [
+    *TINY_BASELINE, "--env", "intersection", "--steps-per-iteration", "40", "--iterations", "2"
+]  # fmt: skip
+
+
+def test_qd_ppo_runs_on_the_intersection(tmp_path):
+    result = run_recipe("qd_ppo.py", *TINY_BASELINE_INTERSECTION, "--runs", str(tmp_path))
+    assert result.returncode == 0, result.stderr[-3000:]
+    (run,) = tmp_path.iterdir()
+    assert run.name.startswith("qd_ppo_intersection-")
+    assert [s["iteration"] for s in json.loads((run / "selections.json").read_text())] == [1, 2]
+    summary = json.loads((run / "summary.json").read_text())
+    assert {"collision_rate", "style_rush", "style_wait"} <= set(summary["final"])
+    assert "speeds.png" in {p.name for p in (run / "figures").iterdir()}
+
+
+def test_dvd_ppo_runs_on_the_intersection(tmp_path):
+    result = run_recipe("dvd_ppo.py", *TINY_BASELINE_INTERSECTION, "--runs", str(tmp_path))
+    assert result.returncode == 0, result.stderr[-3000:]
+    (run,) = tmp_path.iterdir()
+    assert run.name.startswith("dvd_ppo_intersection-")
+    assert "collision_rate" in json.loads((run / "summary.json").read_text())["final"]
