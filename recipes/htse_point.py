@@ -81,7 +81,7 @@ def main(cfg: Config) -> dict:
         stats = population.ppo.update(batch)
         population.collector.update_policy_weights_()
         run.log(iteration, {f"train/{k}": v.nanmean().item() for k, v in stats.items()})
-        if iteration % cfg.selection_interval == 0:
+        if iteration % cfg.selection_interval == 0 and iteration < cfg.iterations:  # the last population is kept
             before = report.snapshot(iteration, population.collector)
             event = controller.select_and_mutate(iteration, before.rollout)
             report.record_selection(

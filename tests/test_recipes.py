@@ -46,7 +46,7 @@ TINY_HTSE = [
 
 
 def test_htse_point_runs_end_to_end_and_resumes(tmp_path):
-    result = run_recipe("htse_point.py", *TINY_HTSE, "--iterations", "4", "--runs", str(tmp_path))
+    result = run_recipe("htse_point.py", *TINY_HTSE, "--iterations", "5", "--runs", str(tmp_path))
     assert result.returncode == 0, result.stderr[-3000:]
     (run,) = tmp_path.iterdir()
     for name in ["config.json", "data.csv", "embedding.csv", "metrics.csv", "eval.csv", "selections.json", "summary.json"]:
@@ -61,15 +61,15 @@ def test_htse_point_runs_end_to_end_and_resumes(tmp_path):
     summary = json.loads((run / "summary.json").read_text())
     assert set(summary["final"]) >= {"median_return", "success_rate", "routes", "qd_score", "vendi_score"}
 
-    # resume with a longer budget: training goes on from iteration 4, the earlier stages are not redone
+    # resume with a longer budget: training goes on from iteration 5, the earlier stages are not redone
     config = json.loads((run / "config.json").read_text())
-    config["iterations"] = 6
+    config["iterations"] = 7
     (run / "config.json").write_text(json.dumps(config))
     data_rows = (run / "data.csv").read_text()
     result = run_recipe("htse_point.py", "--resume", str(run))
     assert result.returncode == 0, result.stderr[-3000:]
     iterations = [int(line.split(",")[0]) for line in (run / "metrics.csv").read_text().splitlines()[1:]]
-    assert iterations == [1, 2, 3, 4, 5, 6]
+    assert iterations == [1, 2, 3, 4, 5, 6, 7]
     assert (run / "data.csv").read_text() == data_rows
     assert [s["iteration"] for s in json.loads((run / "selections.json").read_text())] == [2, 4, 6]
 
