@@ -61,7 +61,9 @@ class Config(PointConfig):
 
 def main(cfg: Config) -> dict:
     if cfg.env != "intersection":
-        raise ValueError(f"env must be 'intersection' for this recipe (htse_point.py runs point and maze), got {cfg.env!r}")
+        raise ValueError(
+            f"env must be 'intersection' here (htse_point.py runs point and maze), got {cfg.env!r}"
+        )
     run = RecipeRun(cfg, "htse_intersection")
     cfg = run.cfg  # the saved config when resuming
     seed_everything(cfg.seed)
@@ -98,7 +100,7 @@ def main(cfg: Config) -> dict:
         stats = population.ppo.update(batch)
         population.collector.update_policy_weights_()
         run.log(iteration, {f"train/{k}": v.nanmean().item() for k, v in stats.items()})
-        if iteration % cfg.selection_interval == 0:
+        if iteration % cfg.selection_interval == 0 and iteration < cfg.iterations:  # keep the last population
             before = report.snapshot(iteration, population.collector)
             event = controller.select_and_mutate(iteration, before.rollout)
             styles = {f"select/{k}": v for k, v in before.metrics.items() if k.startswith("style_")}

@@ -150,7 +150,7 @@ def test_baseline_recipes_refuse_bad_config(tmp_path):
 
 def test_htse_intersection_runs_end_to_end_and_resumes(tmp_path):
     tiny = [*TINY_HTSE, "--data-frames", "3200", "--steps-per-iteration", "40"]
-    result = run_recipe("htse_intersection.py", *tiny, "--iterations", "2", "--runs", str(tmp_path))
+    result = run_recipe("htse_intersection.py", *tiny, "--iterations", "3", "--runs", str(tmp_path))
     assert result.returncode == 0, result.stderr[-3000:]
     (run,) = tmp_path.iterdir()
     assert run.name.startswith("htse_intersection-")
@@ -165,14 +165,14 @@ def test_htse_intersection_runs_end_to_end_and_resumes(tmp_path):
     assert "qd_score" not in summary["final"], "no arena on the intersection"
     assert "select/style_stall" in (run / "selections.csv").read_text().splitlines()[0]
 
-    # resume with a longer budget: training goes on from iteration 2, the earlier stages are not redone
-    config["iterations"] = 4
+    # resume with a longer budget: training goes on from iteration 3, the earlier stages are not redone
+    config["iterations"] = 5
     (run / "config.json").write_text(json.dumps(config))
     data_rows = (run / "data.csv").read_text()
     result = run_recipe("htse_intersection.py", "--resume", str(run))
     assert result.returncode == 0, result.stderr[-3000:]
     iterations = [int(line.split(",")[0]) for line in (run / "metrics.csv").read_text().splitlines()[1:]]
-    assert iterations == [1, 2, 3, 4]
+    assert iterations == [1, 2, 3, 4, 5]
     assert (run / "data.csv").read_text() == data_rows
     assert [s["iteration"] for s in json.loads((run / "selections.json").read_text())] == [2, 4]
 
