@@ -69,7 +69,8 @@ def main(cfg: Config) -> dict:
         window=cfg.window,
         route_class=population.collector.eval_env.route_class,
         eval_seed=cfg.seed + 1,
-        generator=torch.Generator().manual_seed(cfg.seed + 4), exploration_scale=cfg.exploration_scale,
+        generator=torch.Generator().manual_seed(cfg.seed + 4),
+        exploration_scale=cfg.exploration_scale,
     )
     report = PopulationReport(run, population.collector.eval_env, eval_seed=cfg.seed + 1)
     first = run.restore(resumed, population=population, controller=controller, report=report)
@@ -81,7 +82,9 @@ def main(cfg: Config) -> dict:
         stats = population.ppo.update(batch)
         population.collector.update_policy_weights_()
         run.log(iteration, {f"train/{k}": v.nanmean().item() for k, v in stats.items()})
-        if iteration % cfg.selection_interval == 0 and iteration < cfg.iterations:  # the last population is kept
+        if (
+            iteration % cfg.selection_interval == 0 and iteration < cfg.iterations
+        ):  # the last population is kept
             before = report.snapshot(iteration, population.collector)
             event = controller.select_and_mutate(iteration, before.rollout)
             report.record_selection(

@@ -290,7 +290,9 @@ def test_novelty_policy_covers_more_than_random_and_passes_the_wall_both_ways():
         episodes.append(policy.last_rollout[_keys.POSITION])
     episodes = torch.cat(episodes)
     random_env = PointEnv(32, seed=0)
-    random = torch.cat([random_env.rollout(200, break_when_any_done=False)[_keys.POSITION] for _ in range(100)])
+    random = torch.cat(
+        [random_env.rollout(200, break_when_any_done=False)[_keys.POSITION] for _ in range(100)]
+    )
     assert coverage(episodes) > coverage(random) + 0.15
     assert coverage(dataset.positions()) > coverage(random) + 0.15
     routes = torch.bincount(point_route_class(episodes), minlength=3)

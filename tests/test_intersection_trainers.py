@@ -110,7 +110,9 @@ def test_worker_env_plays_one_episode_per_copy_when_copies_end_at_different_time
     assert there.shape == here.shape == torch.Size([2, 1, 80]) and done[0, 0].any() and done[1, 0, -1]
     first = int(done[0, 0].nonzero()[0])
     assert first < 79, "copy 0 finished while copy 1 went on"
-    torch.testing.assert_close(there["next", "position"][:, :, : first + 1], here["next", "position"][:, :, : first + 1])
+    torch.testing.assert_close(
+        there["next", "position"][:, :, : first + 1], here["next", "position"][:, :, : first + 1]
+    )
 
 
 def test_rush_ahead_of_late_traffic_succeeds():

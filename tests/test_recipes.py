@@ -39,9 +39,29 @@ def test_recipe_help_lists_fields():
 
 
 TINY_HTSE = [
-    "--data-frames", "6400", "--data-envs", "16", "--embedding-steps", "10", "--embedding-hidden", "16",
-    "--num-agents", "4", "--num-keep", "2", "--envs-per-agent", "2", "--steps-per-iteration", "40",
-    "--selection-interval", "2", "--eval-interval", "2", "--checkpoint-interval", "2", "--no-progress",
+    "--data-frames",
+    "6400",
+    "--data-envs",
+    "16",
+    "--embedding-steps",
+    "10",
+    "--embedding-hidden",
+    "16",
+    "--num-agents",
+    "4",
+    "--num-keep",
+    "2",
+    "--envs-per-agent",
+    "2",
+    "--steps-per-iteration",
+    "40",
+    "--selection-interval",
+    "2",
+    "--eval-interval",
+    "2",
+    "--checkpoint-interval",
+    "2",
+    "--no-progress",
 ]
 
 
@@ -49,10 +69,20 @@ def test_htse_point_runs_end_to_end_and_resumes(tmp_path):
     result = run_recipe("htse_point.py", *TINY_HTSE, "--iterations", "5", "--runs", str(tmp_path))
     assert result.returncode == 0, result.stderr[-3000:]
     (run,) = tmp_path.iterdir()
-    for name in ["config.json", "data.csv", "embedding.csv", "metrics.csv", "eval.csv", "selections.json", "summary.json"]:
+    for name in [
+        "config.json",
+        "data.csv",
+        "embedding.csv",
+        "metrics.csv",
+        "eval.csv",
+        "selections.json",
+        "summary.json",
+    ]:
         assert (run / name).exists(), name
     assert {p.name for p in (run / "figures").iterdir()} == {
-        "best_trajectories.png", "reward_curves.png", "selection_snapshots.png"
+        "best_trajectories.png",
+        "reward_curves.png",
+        "selection_snapshots.png",
     }
     assert {p.name for p in (run / "checkpoints").iterdir()} == {"embedding_model.pt", "last.pt"}
     selections = json.loads((run / "selections.json").read_text())
@@ -98,7 +128,9 @@ TINY_BASELINE = [
 
 
 def test_dvd_ppo_runs_end_to_end_and_resumes(tmp_path):
-    result = run_recipe("dvd_ppo.py", *TINY_BASELINE, "--adaptive-lambda", "--iterations", "4", "--runs", str(tmp_path))
+    result = run_recipe(
+        "dvd_ppo.py", *TINY_BASELINE, "--adaptive-lambda", "--iterations", "4", "--runs", str(tmp_path)
+    )
     assert result.returncode == 0, result.stderr[-3000:]
     (run,) = tmp_path.iterdir()
     assert run.name.startswith("dvd_ppo_point-")
@@ -122,7 +154,9 @@ def test_dvd_ppo_runs_end_to_end_and_resumes(tmp_path):
 
 
 def test_qd_ppo_maze_runs_end_to_end_with_a_selection_every_iteration(tmp_path):
-    result = run_recipe("qd_ppo.py", *TINY_BASELINE, "--env", "maze", "--iterations", "3", "--runs", str(tmp_path))
+    result = run_recipe(
+        "qd_ppo.py", *TINY_BASELINE, "--env", "maze", "--iterations", "3", "--runs", str(tmp_path)
+    )
     assert result.returncode == 0, result.stderr[-3000:]
     (run,) = tmp_path.iterdir()
     assert run.name.startswith("qd_ppo_maze-")
@@ -159,8 +193,14 @@ def test_htse_intersection_runs_end_to_end_and_resumes(tmp_path):
     figures = {p.name for p in (run / "figures").iterdir()}
     assert {"reward_curves.png", "speeds.png"} <= figures and "best_trajectories.png" not in figures
     summary = json.loads((run / "summary.json").read_text())
-    assert {f"style_{name}.png" for name in summary["routes"]} == figures - {"reward_curves.png", "speeds.png"}
-    assert set(summary["routes"]) <= {"rush", "wait", "cruise", "collision", "stall"} and len(summary["routes"]) == 4
+    assert {f"style_{name}.png" for name in summary["routes"]} == figures - {
+        "reward_curves.png",
+        "speeds.png",
+    }
+    assert (
+        set(summary["routes"]) <= {"rush", "wait", "cruise", "collision", "stall"}
+        and len(summary["routes"]) == 4
+    )
     assert {"collision_rate", "success_rate", "routes", "vendi_score"} <= set(summary["final"])
     assert "qd_score" not in summary["final"], "no arena on the intersection"
     assert "select/style_stall" in (run / "selections.csv").read_text().splitlines()[0]

@@ -62,7 +62,10 @@ def test_grade_rollout_of_scripted_agents():
 
     env = PointEnv((2, 1), seed=0)
     routes = torch.stack(
-        [torch.tensor([[-0.75, 0.7], [0.25, 0.7], [0.7, 0.0]]), torch.tensor([[0.7, 0.0], [0.7, 0.0], [0.7, 0.0]])]
+        [
+            torch.tensor([[-0.75, 0.7], [0.25, 0.7], [0.7, 0.0]]),
+            torch.tensor([[0.7, 0.0], [0.7, 0.0], [0.7, 0.0]]),
+        ]
     )[:, None]
     td = waypoint_rollout(env, routes)
     done = td["next", "done"].squeeze(-1)
@@ -75,4 +78,6 @@ def test_grade_rollout_of_scripted_agents():
     assert evaluation.metrics["success_rate"] == 0.5
     assert evaluation.lengths[0] < evaluation.lengths[1] == 200
     # after its episode the first agent stays where it ended
-    torch.testing.assert_close(evaluation.positions[0, -1], evaluation.positions[0, evaluation.lengths[0] - 1])
+    torch.testing.assert_close(
+        evaluation.positions[0, -1], evaluation.positions[0, evaluation.lengths[0] - 1]
+    )

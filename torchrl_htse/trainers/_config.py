@@ -56,8 +56,16 @@ class PopulationConfig:
         """Raise ``ValueError`` naming the first field that is out of range."""
         if self.env not in TASKS:
             raise ValueError(f"env must be one of {TASKS}, got {self.env!r}")
-        positive = ["num_agents", "envs_per_agent", "steps_per_iteration", "iterations", "minibatch_size",
-                    "ppo_epochs", "eval_interval", "checkpoint_interval"]
+        positive = [
+            "num_agents",
+            "envs_per_agent",
+            "steps_per_iteration",
+            "iterations",
+            "minibatch_size",
+            "ppo_epochs",
+            "eval_interval",
+            "checkpoint_interval",
+        ]
         for name in positive:
             value = getattr(self, name)
             if not isinstance(value, int) or isinstance(value, bool) or value < 1:
@@ -112,15 +120,29 @@ class HTSEConfig(PopulationConfig):
 
     def validate(self) -> None:
         super().validate()
-        for name in ["data_envs", "data_frames", "window", "dataset_capacity", "embedding_steps",
-                     "embedding_batch", "embedding_hidden", "z_dim", "num_keep", "selection_interval"]:
+        for name in [
+            "data_envs",
+            "data_frames",
+            "window",
+            "dataset_capacity",
+            "embedding_steps",
+            "embedding_batch",
+            "embedding_hidden",
+            "z_dim",
+            "num_keep",
+            "selection_interval",
+        ]:
             value = getattr(self, name)
             if not isinstance(value, int) or isinstance(value, bool) or value < 1:
                 raise ValueError(f"{name} must be a positive int, got {value!r}")
         if self.embedding_batch < 3:
-            raise ValueError(f"embedding_batch must be >= 3 (the contrastive term needs negatives), got {self.embedding_batch}")
+            raise ValueError(
+                f"embedding_batch must be >= 3 (the contrastive term needs negatives), got {self.embedding_batch}"
+            )
         if not self.num_keep < self.num_agents:
-            raise ValueError(f"num_keep must be in [1, num_agents - 1] = [1, {self.num_agents - 1}], got {self.num_keep}")
+            raise ValueError(
+                f"num_keep must be in [1, num_agents - 1] = [1, {self.num_agents - 1}], got {self.num_keep}"
+            )
         if not 0 <= self.theta < 1:
             raise ValueError(f"theta must be in [0, 1), got {self.theta!r}")
         for name in ["alpha", "temperature", "embedding_lr"]:

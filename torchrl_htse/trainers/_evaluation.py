@@ -39,7 +39,9 @@ class Evaluation:
     metrics: dict[str, float]
     rollout: TensorDictBase  #: the raw evaluation rollout ``[N, E, T]``
     task: str = "navigation"  #: ``"navigation"`` (POINT, MAZE) or ``"intersection"``
-    route_names: tuple[str, ...] = ()  #: name of each route class (the env's ``routes`` or the driving styles)
+    route_names: tuple[
+        str, ...
+    ] = ()  #: name of each route class (the env's ``routes`` or the driving styles)
 
 
 def grade_rollout(rollout: TensorDictBase, env) -> Evaluation:
@@ -88,7 +90,9 @@ def _grade_navigation(rollout: TensorDictBase, env: NavigationEnv) -> Evaluation
         layout=env.layout,
         lengths=lengths,
     )
-    return Evaluation(returns, positions, lengths, reached, routes, metrics, rollout, "navigation", tuple(env.routes))
+    return Evaluation(
+        returns, positions, lengths, reached, routes, metrics, rollout, "navigation", tuple(env.routes)
+    )
 
 
 def grade_intersection_rollout(rollout: TensorDictBase) -> Evaluation:
@@ -137,7 +141,9 @@ def grade_intersection_rollout(rollout: TensorDictBase) -> Evaluation:
     if len(returns) >= 2:
         metrics.update(trajectory_distance_stats(positions))
         metrics["vendi_score"] = vendi_score(positions)
-    return Evaluation(returns, positions, lengths, reached, styles, metrics, rollout, "intersection", INTERSECTION_STYLES)
+    return Evaluation(
+        returns, positions, lengths, reached, styles, metrics, rollout, "intersection", INTERSECTION_STYLES
+    )
 
 
 def evaluate_population(collector, seed: int) -> Evaluation:

@@ -117,11 +117,15 @@ class Population:
         self.collector.update_policy_weights_()
 
 
-def make_critics(num_agents: int, observation_dim: int, num_cells: Sequence[int] = (64, 64)) -> PopulationModule:
+def make_critics(
+    num_agents: int, observation_dim: int, num_cells: Sequence[int] = (64, 64)
+) -> PopulationModule:
     """N value networks (MLP, ``observation -> state_value``) stacked for one vmapped call."""
     return PopulationModule(
         [
-            ValueOperator(MLP(in_features=observation_dim, out_features=1, num_cells=list(num_cells)), ["observation"])
+            ValueOperator(
+                MLP(in_features=observation_dim, out_features=1, num_cells=list(num_cells)), ["observation"]
+            )
             for _ in range(num_agents)
         ]
     )

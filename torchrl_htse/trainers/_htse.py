@@ -20,7 +20,9 @@ def collect_trajectory_dataset(cfg: HTSEConfig, run: RecipeRun) -> TrajectoryDat
     ``cfg.data_frames`` frames, logging each step to ``data.csv``.
     """
     env = make_task_env(cfg.env, cfg.data_envs, seed=cfg.seed + 2)
-    dataset = TrajectoryDataset(window=cfg.window, capacity=cfg.dataset_capacity, batch_size=cfg.embedding_batch)
+    dataset = TrajectoryDataset(
+        window=cfg.window, capacity=cfg.dataset_capacity, batch_size=cfg.embedding_batch
+    )
     policy = NoveltySearchPolicy(env, dataset, rollout_steps=env.max_steps)
     frames = 0
     bar = run.progress(0, cfg.data_frames, "1/3 data policy")
@@ -37,7 +39,9 @@ def collect_trajectory_dataset(cfg: HTSEConfig, run: RecipeRun) -> TrajectoryDat
     return dataset
 
 
-def fit_embedding_model(cfg: HTSEConfig, dataset: TrajectoryDataset, run: RecipeRun) -> tuple[TrajectoryVAE, ZConditionedActor]:
+def fit_embedding_model(
+    cfg: HTSEConfig, dataset: TrajectoryDataset, run: RecipeRun
+) -> tuple[TrajectoryVAE, ZConditionedActor]:
     """Stage 2: train the trajectory VAE and the z-aligned policy on the dataset, Eq. (5).
 
     Minimises reconstruction + KL + alpha * contrastive (Eq. (2)) + BC (Eq. (3)) with Adam for

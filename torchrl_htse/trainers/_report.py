@@ -71,19 +71,34 @@ class PopulationReport:
     def snapshot(self, iteration: int, collector) -> Evaluation:
         """The population's trajectories now (e.g. just before a selection), kept for the figures."""
         evaluation = evaluate_population(collector, seed=self.eval_seed)
-        self.snapshots[iteration] = {"positions": evaluation.positions, "lengths": evaluation.lengths, "mutated": []}
+        self.snapshots[iteration] = {
+            "positions": evaluation.positions,
+            "lengths": evaluation.lengths,
+            "mutated": [],
+        }
         return evaluation
 
-    def record_selection(self, iteration: int, kept: list[int], mutated: list[int], events: list[dict], **scalars) -> None:
+    def record_selection(
+        self, iteration: int, kept: list[int], mutated: list[int], events: list[dict], **scalars
+    ) -> None:
         """Log one selection: every event so far to ``selections.json``, a row to ``selections.csv``."""
         self.mutations.append((iteration, list(mutated)))
         if iteration in self.snapshots:
             self.snapshots[iteration]["mutated"] = list(mutated)
         self.run.write_json("selections.json", events)
-        self.run.log(iteration, {"select/kept": len(kept), "select/mutated": len(mutated), **scalars}, file="selections.csv")
+        self.run.log(
+            iteration,
+            {"select/kept": len(kept), "select/mutated": len(mutated), **scalars},
+            file="selections.csv",
+        )
 
     def state_dict(self) -> dict[str, Any]:
-        return {"iterations": self.iterations, "returns": self.returns, "snapshots": self.snapshots, "mutations": self.mutations}
+        return {
+            "iterations": self.iterations,
+            "returns": self.returns,
+            "snapshots": self.snapshots,
+            "mutations": self.mutations,
+        }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.iterations = list(state["iterations"])
@@ -97,7 +112,10 @@ class PopulationReport:
         if self.iterations:
             save_figure(
                 plot_reward_curves(
-                    torch.tensor(self.iterations), torch.stack(self.returns), mutations=self.mutations, signed_log_scale=True
+                    torch.tensor(self.iterations),
+                    torch.stack(self.returns),
+                    mutations=self.mutations,
+                    signed_log_scale=True,
                 ),
                 self.run.figure_path("reward_curves.png"),
             )
@@ -108,7 +126,9 @@ class PopulationReport:
         summary = {
             "final": final.metrics,
             "final_returns": final.returns.tolist(),
-            "routes": [(final.route_names or tuple(self.env.routes))[c] for c in final.route_classes.tolist()],
+            "routes": [
+                (final.route_names or tuple(self.env.routes))[c] for c in final.route_classes.tolist()
+            ],
             "wall_time_s": time.perf_counter() - self.started,
             "run_dir": str(self.run.path),
             **extra,
@@ -130,15 +150,30 @@ class PopulationReport:
         )
         if self.snapshots:
             chosen = sorted(self.snapshots)[-2:]
-            panels = {f"before selection at {i} (mutated {self.snapshots[i]['mutated']})": self.snapshots[i]["positions"] for i in chosen}
-            lengths = {f"before selection at {i} (mutated {self.snapshots[i]['mutated']})": self.snapshots[i]["lengths"] for i in chosen}
-            save_figure(plot_population_snapshots(layout, panels, lengths=lengths), self.run.figure_path("selection_snapshots.png"))
+            panels = {
+                f"before selection at {i} (mutated {self.snapshots[i]['mutated']})": self.snapshots[i][
+                    "positions"
+                ]
+                for i in chosen
+            }
+            lengths = {
+                f"before selection at {i} (mutated {self.snapshots[i]['mutated']})": self.snapshots[i][
+                    "lengths"
+                ]
+                for i in chosen
+            }
+            save_figure(
+                plot_population_snapshots(layout, panels, lengths=lengths),
+                self.run.figure_path("selection_snapshots.png"),
+            )
 
     def _intersection_figures(self, final: Evaluation) -> None:
         dt = INTERSECTION_TASK["step_length"] * INTERSECTION_TASK["frame_skip"]
         first = final.rollout[:, 0]
         best = final.returns.argsort(descending=True)[:5].tolist()
-        labels = [f"agent {i}: {final.route_names[final.route_classes[i]]} ({final.returns[i]:.0f})" for i in best]
+        labels = [
+            f"agent {i}: {final.route_names[final.route_classes[i]]} ({final.returns[i]:.0f})" for i in best
+        ]
         save_figure(
             plot_intersection_speeds(first[torch.tensor(best)], dt=dt, labels=labels, title="best agents"),
             self.run.figure_path("speeds.png"),
@@ -148,6 +183,8 @@ class PopulationReport:
             agent = int(agents[final.returns[agents].argmax()])
             name = final.route_names[style]
             save_figure(
-                plot_intersection_style(first[agent], dt=dt, title=f"{name}: agent {agent}, return {final.returns[agent]:.0f}"),
+                plot_intersection_style(
+                    first[agent], dt=dt, title=f"{name}: agent {agent}, return {final.returns[agent]:.0f}"
+                ),
                 self.run.figure_path(f"style_{name}.png"),
             )

@@ -24,18 +24,18 @@ CHECKPOINT = "last.pt"
 def seed_everything(seed: int) -> None:
     """Seed torch, numpy and Python's ``random`` from one seed."""
     torch.manual_seed(seed)
-    np.random.seed(seed % 2**32)
+    np.random.seed(seed % 2**32)  # noqa: NPY002 (seeds the global generator that libraries draw from)
     random.seed(seed)
 
 
 def rng_state() -> dict[str, Any]:
     """The global RNG states (torch, numpy, random), for checkpoints."""
-    return {"torch": torch.get_rng_state(), "numpy": np.random.get_state(), "random": random.getstate()}
+    return {"torch": torch.get_rng_state(), "numpy": np.random.get_state(), "random": random.getstate()}  # noqa: NPY002
 
 
 def set_rng_state(state: dict[str, Any]) -> None:
     torch.set_rng_state(state["torch"])
-    np.random.set_state(state["numpy"])
+    np.random.set_state(state["numpy"])  # noqa: NPY002
     random.setstate(state["random"])
 
 
@@ -151,7 +151,9 @@ class RecipeRun:
     # -- progress ------------------------------------------------------------------------------------
     def progress(self, start: int, total: int, desc: str) -> tqdm:
         """A progress bar over ``start..total`` (silent with ``cfg.progress=False``)."""
-        self._bar = tqdm(total=total, initial=start, desc=desc, disable=not self.cfg.progress, dynamic_ncols=True)
+        self._bar = tqdm(
+            total=total, initial=start, desc=desc, disable=not self.cfg.progress, dynamic_ncols=True
+        )
         return self._bar
 
     def set_postfix(self, **values: Any) -> None:
