@@ -29,18 +29,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import torch
 import tyro
 from htse_point import Config as PointConfig
-
-from torchrl_htse.population import MetaController
-from torchrl_htse.trainers import (
-    PopulationReport,
-    RecipeRun,
-    make_population,
-    seed_everything,
-    trajectory_embedding_stage,
-)
+from htse_point import main
 
 
 @dataclass
@@ -58,63 +49,12 @@ class Config(PointConfig):
     data_frames: int = 160_000
     """frames the data policy collects into the trajectory dataset"""
 
-
-def main(cfg: Config) -> dict:
-    if cfg.env != "intersection":
-        raise ValueError(
-            f"env must be 'intersection' here (htse_point.py runs point and maze), got {cfg.env!r}"
-        )
-    run = RecipeRun(cfg, "htse_intersection")
-    cfg = run.cfg  # the saved config when resuming
-    seed_everything(cfg.seed)
-    torch.set_num_threads(1)  # SUMO and small vmapped networks: one torch thread is fastest
-    resumed = run.resume_state()
-
-    # 1-2. trajectory data from the novelty-seeking policy, then the embedding model and pi_psi(s, z)
-    vae, z_actor = trajectory_embedding_stage(cfg, run)
-
-    # 3. the population: N agents cloned from the z-aligned policy, each with its own z
-    population = make_population(
-        cfg, [z_actor.clone_with_fixed_z(torch.zeros(cfg.z_dim)).module[0] for _ in range(cfg.num_agents)]
-    )
-    controller = MetaController(  # no route_class: styles need the rollout; the report records them
-        z_actor,
-        vae,
-        population.collector,
-        population.ppo,
-        num_keep=cfg.num_keep,
-        interval=cfg.selection_interval,
-        theta=cfg.theta,
-        window=cfg.window,
-        eval_seed=cfg.seed + 1,
-        generator=torch.Generator().manual_seed(cfg.seed + 4),
-        exploration_scale=cfg.exploration_scale,
-    )
-    report = PopulationReport(run, population.collector.eval_env, eval_seed=cfg.seed + 1)
-    first = run.restore(resumed, population=population, controller=controller, report=report)
-    if resumed is None:
-        controller.initialize()  # z_1..z_N ~ N(0, I)
-
-    # 4. train every agent for return; every M iterations select K by DPP and mutate the rest
-    for iteration, batch in run.iterations(population.collector, first):
-        stats = population.ppo.update(batch)
-        population.collector.update_policy_weights_()
-        run.log(iteration, {f"train/{k}": v.nanmean().item() for k, v in stats.items()})
-        if iteration % cfg.selection_interval == 0 and iteration < cfg.iterations:  # keep the last population
-            before = report.snapshot(iteration, population.collector)
-            event = controller.select_and_mutate(iteration, before.rollout)
-            styles = {f"select/{k}": v for k, v in before.metrics.items() if k.startswith("style_")}
-            events = [e.to_dict() for e in controller.events]
-            report.record_selection(
-                iteration, event.kept, event.mutated, events, **{"select/log_det": event.log_det}, **styles
+    def validate(self) -> None:
+        super().validate()
+        if self.env != "intersection":
+            raise ValueError(
+                f"env must be 'intersection' here (htse_point.py runs point and maze), got {self.env!r}"
             )
-        report.evaluate(iteration, population.collector)
-        run.checkpoint(iteration, population=population, controller=controller, report=report)
-
-    summary = report.finish(population.collector, selections=len(controller.events))
-    population.collector.shutdown()
-    run.close()
-    return summary
 
 
 if __name__ == "__main__":

@@ -10,6 +10,8 @@
     python recipes/htse_point.py --iterations 100
     python recipes/htse_point.py --resume runs/htse_point-<time>
 
+``htse_maze.py`` and ``htse_intersection.py`` run this ``main`` with their tasks' settings.
+
 Writes ``runs/htse_point-<time>/``: config.json, data.csv, embedding.csv, metrics.csv (per
 iteration), eval.csv (per evaluation), selections.json/.csv, checkpoints/, figures/, summary.json.
 """
@@ -67,7 +69,6 @@ def main(cfg: Config) -> dict:
         interval=cfg.selection_interval,
         theta=cfg.theta,
         window=cfg.window,
-        route_class=population.collector.eval_env.route_class,
         eval_seed=cfg.seed + 1,
         generator=torch.Generator().manual_seed(cfg.seed + 4),
         exploration_scale=cfg.exploration_scale,
@@ -82,17 +83,13 @@ def main(cfg: Config) -> dict:
         stats = population.ppo.update(batch)
         population.collector.update_policy_weights_()
         run.log(iteration, {f"train/{k}": v.nanmean().item() for k, v in stats.items()})
-        if (
-            iteration % cfg.selection_interval == 0 and iteration < cfg.iterations
-        ):  # the last population is kept
+        if iteration % cfg.selection_interval == 0 and iteration < cfg.iterations:  # keep the last population
             before = report.snapshot(iteration, population.collector)
-            event = controller.select_and_mutate(iteration, before.rollout)
+            event = controller.select_and_mutate(iteration, before.rollout, before.route_classes)
+            styles = {f"select/{k}": v for k, v in before.metrics.items() if k.startswith("style_")}
+            events = [e.to_dict() for e in controller.events]
             report.record_selection(
-                iteration,
-                event.kept,
-                event.mutated,
-                [e.to_dict() for e in controller.events],
-                **{"select/log_det": event.log_det},
+                iteration, event.kept, event.mutated, events, **{"select/log_det": event.log_det}, **styles
             )
         report.evaluate(iteration, population.collector)
         run.checkpoint(iteration, population=population, controller=controller, report=report)

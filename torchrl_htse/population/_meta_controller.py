@@ -207,13 +207,20 @@ class MetaController:
         rollout = self.collector.evaluate(seed=self.eval_seed)
         return rollout, rollout_returns(rollout)[:, 0]
 
-    def select_and_mutate(self, iteration: int, rollout: TensorDictBase | None = None) -> SelectionEvent:
+    def select_and_mutate(
+        self,
+        iteration: int,
+        rollout: TensorDictBase | None = None,
+        route_classes: torch.Tensor | None = None,
+    ) -> SelectionEvent:
         """One selection (Eq. (6)-(9)) and mutation of the ``N - K`` agents not chosen.
 
         Args:
             iteration: the training iteration, recorded in the event.
             rollout: a deterministic evaluation rollout of the current agents
                 (:meth:`PopulationCollector.evaluate`); made here when omitted.
+            route_classes: the agents' route classes in that rollout, recorded in the event; by default
+                computed with ``route_class`` from the positions (if the controller has one).
         """
         if rollout is None:
             rollout, returns = self.evaluate()
@@ -224,8 +231,8 @@ class MetaController:
         result = select(returns, embedding, self.num_keep, self.theta)
         kept = sorted(result.index.tolist())
         mutated = [i for i in range(self.num_agents) if i not in set(kept)]
-        routes = None
-        if self.route_class is not None:
+        routes = None if route_classes is None else torch.as_tensor(route_classes).tolist()
+        if routes is None and self.route_class is not None:
             positions = rollout[:, 0].get((NEXT, POSITION))
             routes = self.route_class(positions).tolist()
         new_z = self.sample_z(len(mutated))
