@@ -13,3 +13,16 @@ def one_torch_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(threads)
+
+
+@pytest.fixture
+def sumo_is_released():
+    """The test must leave the process without a running SUMO simulation (libsumo allows one per process)."""
+    import libsumo
+
+    assert not libsumo.isLoaded(), "a previous test left SUMO running"
+    yield
+    loaded = libsumo.isLoaded()
+    if loaded:
+        libsumo.close()
+    assert not loaded, "the test left SUMO running"

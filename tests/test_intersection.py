@@ -1,7 +1,7 @@
 """Tests of the intersection task on SUMO (torchrl_htse.envs.IntersectionEnv).
 
 libsumo runs one simulation per process, so every test closes its env (``with`` blocks), and an
-autouse fixture checks that no simulation is left running after a test.
+fixture (``sumo_is_released`` in conftest) checks that no simulation is left running after a test.
 """
 
 from __future__ import annotations
@@ -37,15 +37,7 @@ LATE = CrossingTraffic(cars=2, first_arrival=(6.5, 9.0))  # always safe to rush 
 NONE = CrossingTraffic(cars=0)
 
 
-@pytest.fixture(autouse=True)
-def sumo_is_released():
-    """Every test must leave the process without a running SUMO simulation."""
-    assert not libsumo.isLoaded(), "a previous test left SUMO running"
-    yield
-    loaded = libsumo.isLoaded()
-    if loaded:
-        libsumo.close()
-    assert not loaded, "the test left SUMO running"
+pytestmark = pytest.mark.usefixtures("sumo_is_released")
 
 
 def constant(value: float):

@@ -32,14 +32,7 @@ LATE = CrossingTraffic(cars=2, first_arrival=(6.5, 9.0))  # always safe to rush 
 ON_TIME = CrossingTraffic(cars=2, first_arrival=(4.8, 5.0), headway=(0.6, 0.8))
 
 
-@pytest.fixture(autouse=True)
-def sumo_is_released():
-    assert not libsumo.isLoaded(), "a previous test left SUMO running"
-    yield
-    loaded = libsumo.isLoaded()
-    if loaded:
-        libsumo.close()
-    assert not loaded, "the test left SUMO running"
+pytestmark = pytest.mark.usefixtures("sumo_is_released")
 
 
 def as_evaluation(td: TensorDict) -> TensorDict:
