@@ -13,6 +13,33 @@ from pathlib import Path
 TASKS: tuple[str, ...] = ("point", "maze", "intersection")
 
 
+def require_positive_ints(cfg: object, *names: str, allow_none: bool = False) -> None:
+    """Raise ``ValueError`` naming the first of ``names`` that is not a positive int (or None if allowed).
+
+    Examples:
+        >>> require_positive_ints(PopulationConfig(iterations=0), "num_agents", "iterations")
+        Traceback (most recent call last):
+        ...
+        ValueError: iterations must be a positive int, got 0
+    """
+    for name in names:
+        value = getattr(cfg, name)
+        if allow_none and value is None:
+            continue
+        if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+            raise ValueError(
+                f"{name} must be a positive int{' or None' if allow_none else ''}, got {value!r}"
+            )
+
+
+def require_positive(cfg: object, *names: str) -> None:
+    """Raise ``ValueError`` naming the first of ``names`` that is not a number > 0."""
+    for name in names:
+        value = getattr(cfg, name)
+        if not value > 0:
+            raise ValueError(f"{name} must be > 0, got {value!r}")
+
+
 @dataclass
 class PopulationConfig:
     """What every population algorithm here (HTSE, DvD-PPO, QD-PPO) is configured by."""
@@ -56,24 +83,13 @@ class PopulationConfig:
         """Raise ``ValueError`` naming the first field that is out of range."""
         if self.env not in TASKS:
             raise ValueError(f"env must be one of {TASKS}, got {self.env!r}")
-        positive = [
-            "num_agents",
-            "envs_per_agent",
-            "steps_per_iteration",
-            "iterations",
-            "minibatch_size",
-            "ppo_epochs",
-            "eval_interval",
-            "checkpoint_interval",
-        ]
-        for name in positive:
-            value = getattr(self, name)
-            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
-                raise ValueError(f"{name} must be a positive int, got {value!r}")
+        require_positive_ints(
+            self, "num_agents", "envs_per_agent", "steps_per_iteration", "iterations", "minibatch_size",
+            "ppo_epochs", "eval_interval", "checkpoint_interval",
+        )  # fmt: skip
         if self.num_agents < 2:
             raise ValueError(f"num_agents must be >= 2 for a population, got {self.num_agents}")
-        if not self.lr > 0:
-            raise ValueError(f"lr must be > 0, got {self.lr!r}")
+        require_positive(self, "lr")
         if not 0 <= self.gamma <= 1:
             raise ValueError(f"gamma must be in [0, 1], got {self.gamma!r}")
         if self.wandb_mode not in ("offline", "online", "disabled"):
@@ -120,21 +136,10 @@ class HTSEConfig(PopulationConfig):
 
     def validate(self) -> None:
         super().validate()
-        for name in [
-            "data_envs",
-            "data_frames",
-            "window",
-            "dataset_capacity",
-            "embedding_steps",
-            "embedding_batch",
-            "embedding_hidden",
-            "z_dim",
-            "num_keep",
-            "selection_interval",
-        ]:
-            value = getattr(self, name)
-            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
-                raise ValueError(f"{name} must be a positive int, got {value!r}")
+        require_positive_ints(
+            self, "data_envs", "data_frames", "window", "dataset_capacity", "embedding_steps", "embedding_batch",
+            "embedding_hidden", "z_dim", "num_keep", "selection_interval",
+        )  # fmt: skip
         if self.embedding_batch < 3:
             raise ValueError(
                 f"embedding_batch must be >= 3 (the contrastive term needs negatives), got {self.embedding_batch}"
@@ -145,9 +150,7 @@ class HTSEConfig(PopulationConfig):
             )
         if not 0 <= self.theta < 1:
             raise ValueError(f"theta must be in [0, 1), got {self.theta!r}")
-        for name in ["alpha", "temperature", "embedding_lr"]:
-            if not getattr(self, name) > 0:
-                raise ValueError(f"{name} must be > 0, got {getattr(self, name)!r}")
+        require_positive(self, "alpha", "temperature", "embedding_lr")
 
 
 def config_from_dict(cls: type, values: dict) -> PopulationConfig:

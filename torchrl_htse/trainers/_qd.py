@@ -27,7 +27,7 @@ from torchrl_htse.population import (
 )
 
 from ._baselines import BaselinePopulation, make_baseline_population, task_dims
-from ._config import PopulationConfig
+from ._config import PopulationConfig, require_positive_ints
 from ._evaluation import Evaluation
 from ._factories import make_critics
 
@@ -55,12 +55,8 @@ class QDConfig(PopulationConfig):
 
     def validate(self) -> None:
         super().validate()
-        if isinstance(self.novelty_k, bool) or not isinstance(self.novelty_k, int) or self.novelty_k < 1:
-            raise ValueError(f"novelty_k must be a positive int, got {self.novelty_k!r}")
-        for name in ("archive_capacity", "pool_capacity"):
-            value = getattr(self, name)
-            if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value < 1):
-                raise ValueError(f"{name} must be a positive int or None, got {value!r}")
+        require_positive_ints(self, "novelty_k")
+        require_positive_ints(self, "archive_capacity", "pool_capacity", allow_none=True)
         if self.pool_capacity is not None and self.pool_capacity < 2 * self.num_agents:
             raise ValueError(
                 f"pool_capacity must be >= 2 * num_agents = {2 * self.num_agents} (the population and its "
