@@ -1,0 +1,463 @@
+"""HTSE against DvD-PPO and QD-PPO on one task, with the same PPO budget (paper Fig. 3 and its table).
+
+Every seed of every method is one subprocess of its recipe (``recipes/htse_<env>.py``,
+``recipes/dvd_ppo.py``, ``recipes/qd_ppo.py``), run one after the other, each in its own folder:
+
+    <out-dir>/runs/<method>/seed<s>/<recipe>-<time>/   (the recipe's run directory)
+    <out-dir>/runs/<method>/seed<s>/log.txt            (its stdout and stderr)
+
+A run whose ``summary.json`` exists is not run again, and a run directory without one is resumed
+(``--resume``), so an interrupted comparison continues where it stopped. Then it writes:
+
+* ``median_agent_curve.png`` (Fig. 3a): per method, at each evaluation iteration, the median over seeds
+  of each seed's median-agent return (``eval/median_return`` of ``eval.csv``), with a 95% percentile
+  bootstrap interval of that median over seeds (resampling seeds, 2000 resamples), on the
+  ``sign(r) log(1 + |r|)`` scale of :func:`torchrl_htse.metrics.signed_log`;
+* ``best5_trajectories.png`` (Fig. 3b): each method's ``figures/best_trajectories.png`` of one seed
+  side by side (``speeds.png`` on the intersection): the run directories do not keep the final
+  positions, so the recipes' own figures are placed next to each other;
+* ``table.md`` and ``compare.json``: final median-agent return, success rate, route classes found
+  (all / among successful agents), QD-score, coverage, Vendi score, wall time and the frames each
+  method collected, as mean +- std over seeds.
+
+All methods get the same population budget: num_agents, envs_per_agent, steps_per_iteration and
+iterations (defaults: the HTSE recipe's). HTSE's novelty-seeking data policy collects frames on top
+of that (``--data-frames``); they are counted in the table's total. Evaluation rollouts (every method
+evaluates every ``eval_interval`` iterations; QD-PPO also before every selection, HTSE before each of
+its selections) are not training frames and are not counted.
+
+    python benchmarks/compare.py --help
+    python benchmarks/compare.py --env point --seeds 5
+    python benchmarks/compare.py --env point --seeds 5 --iterations 100
+    python benchmarks/compare.py --table-only --out-dir benchmarks/results/compare_point
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import importlib.util
+import json
+import math
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import numpy as np
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _results import write_results
+
+from torchrl_htse.metrics import signed_log
+from torchrl_htse.plotting import save_figure
+
+ROOT = Path(__file__).resolve().parents[1]
+METHODS: tuple[str, ...] = ("HTSE", "DvD-PPO", "QD-PPO")
+#: the population budget every method gets, as recipe flags
+SHARED = ("num_agents", "envs_per_agent", "steps_per_iteration", "iterations", "eval_interval")
+#: flags only the HTSE recipe has (its data policy, embedding model and selection)
+HTSE_ONLY = (
+    "data_frames",
+    "data_envs",
+    "embedding_steps",
+    "embedding_hidden",
+    "num_keep",
+    "selection_interval",
+)
+#: summary.json ``final`` metrics in the table, with their column names
+TABLE_METRICS: tuple[tuple[str, str], ...] = (
+    ("median_return", "median-agent return"),
+    ("success_rate", "success rate"),
+    ("routes", "route classes (all)"),
+    ("routes_successful", "route classes (successful)"),
+    ("qd_score", "QD-score"),
+    ("coverage", "coverage"),
+    ("vendi_score", "Vendi score"),
+)
+BOOTSTRAP_SAMPLES = 2000
+#: per seed folder: the recipe's process wall time, summed over resumes (written by :func:`run_one`)
+WALL_TIME = "wall_time.json"
+
+
+def recipe_script(method: str, env: str) -> Path:
+    """The recipe that runs ``method`` on ``env``."""
+    if method == "HTSE":
+        return ROOT / "recipes" / f"htse_{env}.py"
+    return ROOT / "recipes" / {"DvD-PPO": "dvd_ppo.py", "QD-PPO": "qd_ppo.py"}[method]
+
+
+def htse_defaults(env: str) -> dict[str, Any]:
+    """The HTSE recipe's defaults for ``env`` (its ``Config`` dataclass), read without running it."""
+    spec = importlib.util.spec_from_file_location(f"_htse_{env}_recipe", recipe_script("HTSE", env))
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # dataclasses look their module up
+    spec.loader.exec_module(module)
+    cfg = module.Config()
+    return {name: getattr(cfg, name) for name in SHARED + HTSE_ONLY}
+
+
+def flags(values: dict[str, Any]) -> list[str]:
+    """``{"num_agents": 4}`` -> ``["--num-agents", "4"]``."""
+    out: list[str] = []
+    for name, value in values.items():
+        out += [f"--{name.replace('_', '-')}", str(value)]
+    return out
+
+
+def seed_dir(out_dir: Path, method: str, seed: int) -> Path:
+    return out_dir / "runs" / method / f"seed{seed}"
+
+
+def find_run(folder: Path) -> Path | None:
+    """The recipe's run directory under ``folder`` (the newest one holding config.json), or None."""
+    runs = sorted(p.parent for p in folder.glob("*/config.json"))
+    return runs[-1] if runs else None
+
+
+def run_one(method: str, env: str, seed: int, budget: dict[str, Any], out_dir: Path) -> Path:
+    """Run (or resume, or skip) one seed of one method; returns its run directory.
+
+    Raises:
+        RuntimeError: if the recipe fails, or an existing run was made with another budget.
+    """
+    folder = seed_dir(out_dir, method, seed)
+    run = find_run(folder)
+    if run is not None:
+        config = json.loads((run / "config.json").read_text())
+        differ = {k: (config.get(k), v) for k, v in budget.items() if config.get(k) != v}
+        if differ:
+            raise RuntimeError(
+                f"{run} was run with another budget (saved, asked): {differ}; use another --out-dir"
+            )
+        if (run / "summary.json").exists():
+            print(f"{method} seed {seed}: done already ({run.name})")
+            return run
+    folder.mkdir(parents=True, exist_ok=True)
+    script = recipe_script(method, env)
+    if run is not None:  # interrupted: continue from its last checkpoint with its saved config
+        command = [sys.executable, str(script), "--resume", str(run), "--no-progress"]
+    else:
+        extra = [] if method == "HTSE" else ["--env", env]
+        command = [
+            sys.executable,
+            str(script),
+            *extra,
+            "--runs",
+            str(folder),
+            "--seed",
+            str(seed),
+            "--no-progress",
+            *flags(budget),
+        ]
+    print(f"{method} seed {seed}: {'resuming' if run else 'running'} {script.name}", flush=True)
+    started = time.perf_counter()
+    with open(folder / "log.txt", "a") as log:
+        result = subprocess.run(command, stdout=log, stderr=subprocess.STDOUT, cwd=ROOT, check=False)
+    tail = (folder / "log.txt").read_text().strip().splitlines()[-20:]
+    if result.returncode != 0:
+        raise RuntimeError(f"{method} seed {seed} failed ({folder / 'log.txt'}):\n" + "\n".join(tail))
+    elapsed = time.perf_counter() - started
+    wall = folder / WALL_TIME
+    previous = json.loads(wall.read_text())["wall_time_s"] if wall.exists() else 0.0
+    wall.write_text(json.dumps({"wall_time_s": previous + elapsed}) + "\n")
+    print(f"  {elapsed:.0f} s: {tail[-1] if tail else ''}", flush=True)
+    return find_run(folder)
+
+
+# -- reading runs --------------------------------------------------------------------------------------
+def read_csv(path: Path) -> list[dict[str, float]]:
+    if not path.exists():
+        return []
+    with open(path, newline="") as f:
+        return [{k: float(v) for k, v in row.items() if v not in ("", None)} for row in csv.DictReader(f)]
+
+
+def load_run(run: Path) -> dict[str, Any]:
+    """One finished run: config, summary, median-agent curve and the frames it trained on."""
+    config = json.loads((run / "config.json").read_text())
+    summary = json.loads((run / "summary.json").read_text())
+    evals = read_csv(run / "eval.csv")
+    ppo_frames = (
+        config["iterations"] * config["num_agents"] * config["envs_per_agent"] * config["steps_per_iteration"]
+    )
+    data_rows = read_csv(run / "data.csv")
+    data_frames = int(sum(row.get("frames", 0.0) for row in data_rows)) if data_rows else 0
+    wall = run.parent / WALL_TIME
+    return {
+        "run": run,
+        "config": config,
+        # the whole process (start-up, HTSE's data and embedding stages, PPO, figures) when compare.py ran it;
+        # else the recipe's own wall_time_s, which starts at its population's training
+        "wall_time_s": json.loads(wall.read_text())["wall_time_s"]
+        if wall.exists()
+        else summary["wall_time_s"],
+        "process_wall_time": wall.exists(),
+        "summary": summary,
+        "iterations": [int(row["iteration"]) for row in evals],
+        "median_return": [row["eval/median_return"] for row in evals],
+        "ppo_frames": ppo_frames,
+        "data_frames": data_frames,
+    }
+
+
+def load_method(out_dir: Path, method: str) -> dict[int, dict[str, Any]]:
+    """Every finished seed of ``method`` under ``out_dir``, by seed."""
+    runs: dict[int, dict[str, Any]] = {}
+    for folder in sorted((out_dir / "runs" / method).glob("seed*")):
+        run = find_run(folder)
+        if run is not None and (run / "summary.json").exists():
+            runs[int(folder.name.removeprefix("seed"))] = load_run(run)
+    return runs
+
+
+# -- statistics ----------------------------------------------------------------------------------------
+def bootstrap_median_interval(
+    values: np.ndarray, *, samples: int = BOOTSTRAP_SAMPLES, level: float = 0.95, seed: int = 0
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Median over seeds (axis 0) and its percentile-bootstrap interval (resampling seeds).
+
+    Args:
+        values: ``[seeds, points]``.
+
+    Keyword Args:
+        samples: bootstrap resamples.
+        level: coverage of the interval.
+        seed: seed of the resampling.
+
+    Returns:
+        ``(median, low, high)``, each ``[points]``.
+    """
+    rng = np.random.default_rng(seed)
+    picks = rng.integers(0, len(values), size=(samples, len(values)))
+    medians = np.median(values[picks], axis=1)  # [samples, points]
+    alpha = (1 - level) / 2
+    return (
+        np.median(values, axis=0),
+        np.quantile(medians, alpha, axis=0),
+        np.quantile(medians, 1 - alpha, axis=0),
+    )
+
+
+def mean_std(values: list[float]) -> tuple[float, float]:
+    """Mean and sample standard deviation (0 for one value)."""
+    return statistics.fmean(values), statistics.stdev(values) if len(values) > 1 else 0.0
+
+
+# -- outputs -------------------------------------------------------------------------------------------
+def plot_median_agent_curve(results: dict[str, dict[int, dict[str, Any]]], path: Path) -> Path:
+    """Fig. 3a: median over seeds of the median agent's return, with its bootstrap 95% interval."""
+    fig, ax = plt.subplots(figsize=(6.5, 4))
+    for method, runs in results.items():
+        if not runs:
+            continue
+        common = sorted(set.intersection(*(set(r["iterations"]) for r in runs.values())))
+        values = np.array(
+            [[dict(zip(r["iterations"], r["median_return"]))[i] for i in common] for r in runs.values()]
+        )
+        scaled = signed_log(torch.as_tensor(values, dtype=torch.float64)).numpy()
+        median, low, high = bootstrap_median_interval(scaled)
+        (line,) = ax.plot(common, median, label=f"{method} ({len(runs)} seeds)")
+        ax.fill_between(common, low, high, color=line.get_color(), alpha=0.2)
+    ax.set_xlabel("iteration")
+    ax.set_ylabel("median-agent return, sign(r) log(1 + |r|)")
+    ax.set_title("median agent across seeds (95% bootstrap interval)")
+    ax.legend()
+    ax.grid(alpha=0.3)
+    return save_figure(fig, path)
+
+
+def plot_best5_side_by_side(
+    results: dict[str, dict[int, dict[str, Any]]], seed: int, path: Path
+) -> Path | None:
+    """Fig. 3b: each method's best-5 trajectory figure of run ``seed`` next to each other."""
+    panels = []
+    for method, runs in results.items():
+        run = runs.get(seed)
+        if run is None:
+            continue
+        for name in ("best_trajectories.png", "speeds.png"):  # POINT/MAZE, intersection
+            image = run["run"] / "figures" / name
+            if image.exists():
+                panels.append((method, image))
+                break
+    if not panels:
+        return None
+    fig, axes = plt.subplots(1, len(panels), figsize=(5 * len(panels), 5), squeeze=False)
+    for ax, (method, image) in zip(axes[0], panels, strict=True):
+        ax.imshow(plt.imread(image))
+        ax.set_title(f"{method}, seed {seed}")
+        ax.axis("off")
+    return save_figure(fig, path)
+
+
+def table_rows(results: dict[str, dict[int, dict[str, Any]]]) -> list[dict[str, Any]]:
+    """One row per method: mean and std over seeds of every table metric, wall time and frames."""
+    rows = []
+    for method, runs in results.items():
+        if not runs:
+            continue
+        row: dict[str, Any] = {"method": method, "seeds": sorted(runs)}
+        for key, _ in TABLE_METRICS:
+            values = [r["summary"]["final"][key] for r in runs.values() if key in r["summary"]["final"]]
+            row[key] = dict(zip(("mean", "std"), mean_std(values))) if values else None
+        row["wall_time_s"] = dict(zip(("mean", "std"), mean_std([r["wall_time_s"] for r in runs.values()])))
+        ppo = [r["ppo_frames"] for r in runs.values()]
+        data = [r["data_frames"] for r in runs.values()]
+        row["ppo_frames"] = dict(zip(("mean", "std"), mean_std(ppo)))
+        row["data_frames"] = dict(zip(("mean", "std"), mean_std(data)))
+        row["total_frames"] = dict(zip(("mean", "std"), mean_std([p + d for p, d in zip(ppo, data)])))
+        row["budget"] = {k: runs[min(runs)]["config"].get(k) for k in SHARED}
+        row["process_wall_time"] = all(r["process_wall_time"] for r in runs.values())
+        rows.append(row)
+    return rows
+
+
+def _fmt(cell: dict[str, float] | None, digits: int) -> str:
+    if cell is None or any(math.isnan(v) for v in cell.values()):
+        return "n/a"
+    return f"{cell['mean']:.{digits}f} ± {cell['std']:.{digits}f}"
+
+
+def _frames(row: dict[str, Any]) -> str:
+    total, data = row["total_frames"]["mean"], row["data_frames"]["mean"]
+    text = f"{total:,.0f}"
+    if data:
+        text += f" ({row['ppo_frames']['mean']:,.0f} PPO + {data:,.0f} data policy)"
+    return text
+
+
+def markdown_table(rows: list[dict[str, Any]], env: str) -> str:
+    """The table as markdown, with a line on what it was measured on."""
+    header = [
+        "method",
+        "seeds",
+        "median-agent return",
+        "success rate",
+        "route classes (all / successful)",
+        "QD-score",
+        "coverage",
+        "Vendi score",
+        "wall time (s)",
+        "frames",
+    ]
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for row in rows:
+        cells = [
+            row["method"],
+            str(len(row["seeds"])),
+            _fmt(row["median_return"], 1),
+            _fmt(row["success_rate"], 2),
+            f"{_fmt(row['routes'], 1)} / {_fmt(row['routes_successful'], 1)}",
+            _fmt(row["qd_score"], 0),
+            _fmt(row["coverage"], 3),
+            _fmt(row["vendi_score"], 2),
+            _fmt(row["wall_time_s"], 0),
+            _frames(row),
+        ]
+        lines.append("| " + " | ".join(cells) + " |")
+    budget = rows[0]["budget"] if rows else {}
+    lines += [
+        "",
+        f"{env.upper()}, final evaluation of each run, mean ± std over seeds; budget per method: "
+        + ", ".join(f"{k} = {v}" for k, v in budget.items())
+        + ". Frames are training frames (PPO, plus HTSE's novelty-seeking data policy); evaluation "
+        "rollouts are not counted. Wall time: "
+        + (
+            "the recipe's whole process (HTSE's includes its data-policy and embedding stages), "
+            if all(row["process_wall_time"] for row in rows)
+            else "partly from the runs' summary.json, which counts from the start of PPO training only, "
+        )
+        + "one run at a time.",
+    ]
+    return "\n".join(lines) + "\n"
+
+
+def aggregate(out_dir: Path, env: str, figure_seed: int | None) -> list[dict[str, Any]]:
+    """Read every finished run under ``out_dir`` and write the figures, ``table.md`` and ``compare.json``.
+
+    Raises:
+        RuntimeError: if no method has a finished run, or the methods' population budgets differ.
+    """
+    results = {method: load_method(out_dir, method) for method in METHODS}
+    if not any(results.values()):
+        raise RuntimeError(f"no finished run under {out_dir / 'runs'}")
+    budgets = {
+        m: {k: r["config"].get(k) for k in SHARED} for m, runs in results.items() for r in runs.values()
+    }
+    if len({json.dumps(b, sort_keys=True) for b in budgets.values()}) > 1:
+        raise RuntimeError(f"the runs under {out_dir} have different population budgets: {budgets}")
+    plot_median_agent_curve(results, out_dir / "median_agent_curve.png")
+    seeds = set.intersection(*(set(runs) for runs in results.values() if runs))
+    seed = figure_seed if figure_seed is not None else (min(seeds) if seeds else None)
+    if seed is not None:
+        plot_best5_side_by_side(results, seed, out_dir / "best5_trajectories.png")
+    rows = table_rows(results)
+    (out_dir / "table.md").write_text(markdown_table(rows, env))
+    print(f"wrote {out_dir / 'table.md'}")
+    json_rows = [
+        {**row, "runs": [str(results[row["method"]][s]["run"].relative_to(out_dir)) for s in row["seeds"]]}
+        for row in rows
+    ]
+    write_results(
+        out_dir / "compare.json",
+        "compare",
+        json_rows,
+        env=env,
+        interval="median over seeds, 95% percentile bootstrap over seeds",
+        figure_seed=seed,
+    )
+    return rows
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(
+        description="Run HTSE, DvD-PPO and QD-PPO with the same budget over several seeds and compare them.",
+    )
+    parser.add_argument(
+        "--env", default="point", choices=["point", "maze", "intersection"], help="task (default: point)"
+    )
+    parser.add_argument("--seeds", type=int, default=5, help="seeds 0 .. seeds-1 per method (default: 5)")
+    parser.add_argument(
+        "--out-dir", type=Path, default=None, help="output folder (default: benchmarks/results/compare_<env>)"
+    )
+    parser.add_argument("--table-only", action="store_true", help="only aggregate the finished runs")
+    parser.add_argument(
+        "--figure-seed", type=int, default=None, help="seed of the best-5 figure (default: the first)"
+    )
+    budget = parser.add_argument_group("budget (default: the HTSE recipe's)")
+    for name in SHARED:
+        budget.add_argument(f"--{name.replace('_', '-')}", type=int, default=None, help="every method")
+    for name in HTSE_ONLY:
+        budget.add_argument(f"--{name.replace('_', '-')}", type=int, default=None, help="HTSE only")
+    budget.add_argument(
+        "--checkpoint-interval", type=int, default=None, help="every method (default: the recipes')"
+    )
+    return parser.parse_args(argv)
+
+
+def main(argv: list[str] | None = None) -> None:
+    args = parse_args(argv)
+    out_dir = args.out_dir or ROOT / "benchmarks" / "results" / f"compare_{args.env}"
+    if not args.table_only:
+        defaults = htse_defaults(args.env)
+        chosen = {k: (getattr(args, k) if getattr(args, k) is not None else defaults[k]) for k in defaults}
+        shared = {k: chosen[k] for k in SHARED}
+        if args.checkpoint_interval is not None:
+            shared["checkpoint_interval"] = args.checkpoint_interval
+        htse = {**shared, **{k: chosen[k] for k in HTSE_ONLY}}
+        for seed in range(args.seeds):
+            for method in METHODS:
+                run_one(method, args.env, seed, htse if method == "HTSE" else shared, out_dir)
+    aggregate(out_dir, args.env, args.figure_seed)
+
+
+if __name__ == "__main__":
+    main()
