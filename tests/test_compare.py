@@ -1,0 +1,69 @@
+"""benchmarks/compare.py end to end: two seeds of the three methods with a tiny budget, then the table alone."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+TINY = [
+    "--num-agents", "4", "--envs-per-agent", "2", "--steps-per-iteration", "40", "--iterations", "2",
+    "--eval-interval", "1", "--checkpoint-interval", "2",
+    "--data-frames", "3200", "--data-envs", "16", "--embedding-steps", "5", "--embedding-hidden", "16",
+    "--num-keep", "2", "--selection-interval", "2",
+]  # fmt: skip
+
+
+def run_compare(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, str(ROOT / "benchmarks" / "compare.py"), *args],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        check=False,
+        cwd=ROOT,
+    )
+
+
+def table_cells(out: Path) -> dict[str, list[str]]:
+    lines = [line for line in (out / "table.md").read_text().splitlines() if line.startswith("| ")]
+    rows = [[cell.strip() for cell in line.strip("|").split("|")] for line in lines[1:]]
+    return {row[0]: row[1:] for row in rows}
+
+
+def test_compare_runs_every_method_and_aggregates(tmp_path):
+    out = tmp_path / "compare"
+    result = run_compare("--seeds", "2", "--out-dir", str(out), *TINY)
+    assert result.returncode == 0, result.stdout[-2000:] + result.stderr[-3000:]
+    for name in ["median_agent_curve.png", "best5_trajectories.png", "table.md", "compare.json"]:
+        assert (out / name).exists(), name
+
+    rows = table_cells(out)
+    assert list(rows) == ["HTSE", "DvD-PPO", "QD-PPO"]
+    for method, cells in rows.items():
+        seeds, median, success = cells[:3]
+        assert seeds == "2", method
+        for cell in (median, success):
+            float(cell.split(" ± ")[0])  # numbers, not n/a
+    # same PPO budget (4 agents x 2 envs x 40 steps x 2 iterations); HTSE's data-policy frames on top
+    assert rows["DvD-PPO"][-1] == rows["QD-PPO"][-1] == "640"
+    assert rows["HTSE"][-1] == "3,840 (640 PPO + 3,200 data policy)"
+
+    payload = json.loads((out / "compare.json").read_text())
+    assert payload["benchmark"] == "compare" and payload["env"] == "point"
+    assert [row["method"] for row in payload["results"]] == ["HTSE", "DvD-PPO", "QD-PPO"]
+    assert all(row["seeds"] == [0, 1] for row in payload["results"])
+
+    # finished runs are skipped, not run again; a budget that differs from theirs is refused
+    again = run_compare("--seeds", "2", "--out-dir", str(out), *TINY)
+    assert again.returncode == 0 and again.stdout.count("done already") == 6, again.stdout
+    other = run_compare("--seeds", "1", "--out-dir", str(out), *TINY, "--iterations", "3")
+    assert other.returncode != 0 and "another budget" in other.stderr
+
+    (out / "table.md").unlink()
+    table = run_compare("--table-only", "--out-dir", str(out))
+    assert table.returncode == 0, table.stderr[-3000:]
+    assert list(table_cells(out)) == ["HTSE", "DvD-PPO", "QD-PPO"]
