@@ -99,7 +99,11 @@ def htse_defaults(env: str) -> dict[str, Any]:
     spec = importlib.util.spec_from_file_location(f"_htse_{env}_recipe", recipe_script("HTSE", env))
     module = importlib.util.module_from_spec(spec)
     sys.modules[spec.name] = module  # dataclasses look their module up
-    spec.loader.exec_module(module)
+    sys.path.insert(0, str(ROOT / "recipes"))  # htse_maze and htse_intersection import htse_point
+    try:
+        spec.loader.exec_module(module)
+    finally:
+        sys.path.remove(str(ROOT / "recipes"))
     cfg = module.Config()
     return {name: getattr(cfg, name) for name in SHARED + HTSE_ONLY}
 
