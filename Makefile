@@ -33,7 +33,9 @@ lint: $(STAMP)
 	$(PY) -m ruff format --check torchrl_htse tests benchmarks recipes examples
 
 bench: $(STAMP)
-	for b in benchmarks/*.py; do $(PY) $$b || exit 1; done
+	for b in env_throughput population_throughput dpp_speed embedding_speed novelty_coverage; do \
+		$(PY) benchmarks/$$b.py || exit 1; done
+	@echo "(the method comparison takes hours: python benchmarks/compare.py --env point --seeds 5)"
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache
