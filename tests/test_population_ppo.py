@@ -7,6 +7,7 @@ import dataclasses
 
 import pytest
 import torch
+from helpers import collect_point_batch
 from tensordict import TensorDict
 from tensordict.nn import NormalParamExtractor, TensorDictModule
 from torch import nn
@@ -49,15 +50,7 @@ def make_agents(num_agents: int = N, seed: int = 0):
 def batch() -> TensorDict:
     """One collected POINT batch [N, E, T] (random initial policies)."""
     actor, _, _, _ = make_agents(seed=11)
-    torch.manual_seed(0)
-    collector = PopulationCollector(
-        PointEnv((N, E), seed=0), actor, frames_per_batch=N * E * T, total_frames=N * E * T,
-        eval_env=PointEnv((N, 1)),
-    )  # fmt: skip
-    data = next(iter(collector))
-    collector.shutdown()
-    data.names = None
-    return data.exclude("loc", "scale")
+    return collect_point_batch(actor, N, E, T)
 
 
 def single_actor(net: TensorDictModule) -> ProbabilisticActor:

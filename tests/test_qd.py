@@ -6,6 +6,7 @@ import math
 
 import pytest
 import torch
+from helpers import collect_point_batch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from tensordict import TensorDict
@@ -13,7 +14,7 @@ from tensordict.nn import NormalParamExtractor, TensorDictModule
 from torch import nn
 from torchrl.modules import ValueOperator
 
-from torchrl_htse.collectors import PopulationCollector, PopulationModule, make_population_actor
+from torchrl_htse.collectors import PopulationModule, make_population_actor
 from torchrl_htse.envs import PointEnv
 from torchrl_htse.population import (
     AgentPool,
@@ -220,15 +221,7 @@ def make_agents(seed: int):
 @pytest.fixture(scope="module")
 def batch() -> TensorDict:
     actor, _ = make_agents(seed=11)
-    torch.manual_seed(0)
-    collector = PopulationCollector(
-        PointEnv((N, E), seed=0), actor, frames_per_batch=N * E * T, total_frames=N * E * T,
-        eval_env=PointEnv((N, 1)),
-    )  # fmt: skip
-    data = next(iter(collector))
-    collector.shutdown()
-    data.names = None
-    return data.exclude("loc", "scale")
+    return collect_point_batch(actor, N, E, T)
 
 
 def test_shared_critic_values_each_agent_with_its_group_and_gradients_stay_in_the_group():
