@@ -133,10 +133,20 @@ def test_point_straight_at_goal_is_trapped():
     pos = td["next", "position"]
     assert not td["next", "terminated"].any()
     assert pos.shape[-2] == POINT_LAYOUT.max_steps
-    # stuck against the back of the cup, inside it
+    # stuck against the middle of the wall, in front of it
     final = pos[:, -1]
     assert (final[:, 0] < 0.0).all() and (final[:, 1].abs() < 0.5).all()
     assert (env.route_class(pos) == POINT_ROUTES.index("did not pass")).all()
+
+
+def test_point_wall_is_deceptive():
+    """From the trapped spot, every step along the wall towards either end first lowers the reward."""
+    env = PointEnv(1, seed=0)
+    goal = torch.tensor(POINT_LAYOUT.goal)
+    along_wall = torch.stack([torch.full((11,), -0.06), torch.linspace(0.0, 0.6, 11)], -1)
+    reward = -(along_wall - goal).pow(2).sum(-1)
+    assert (reward.diff() < 0).all()
+    assert (env.route_class(along_wall[None]) == POINT_ROUTES.index("did not pass")).all()
 
 
 def test_point_routes_above_and_below_reach_goal_with_equal_length():

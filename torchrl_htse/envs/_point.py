@@ -1,4 +1,4 @@
-"""POINT: a cup-shaped wall between start and goal that traps straight-line greed."""
+"""POINT: a wall between start and goal that traps straight-line greed."""
 
 from __future__ import annotations
 
@@ -8,25 +8,18 @@ from ._layout import Box, NavigationLayout
 from ._navigation import NavigationEnv
 from ._routes import first_crossing_index
 
-#: x of the cup's back wall (the side facing the goal). The agent trapped against it is 0.8 from the goal
-#: (about -130 over 200 steps), three times the return of going round (about -45): deceptive, but with
-#: a clear optimum.
-_CUP_BACK_X = 0.0
-#: Half-height of the cup (its arms lie at y = +-_CUP_HALF_HEIGHT).
-_CUP_HALF_HEIGHT = 0.5
-_CUP_FRONT_X = -0.5
-_T = 0.05  # half-thickness of the walls
+#: x of the wall between start and goal. An agent heading straight for the goal ends against its middle,
+#: 0.75 from the goal (about -137 over 200 steps), twice the cost of going round (about -60): deceptive,
+#: as the reward only gets worse on the way to either end of the wall, but with a clear optimum.
+_WALL_X = 0.0
+#: Half-length of the wall (it spans ``y`` in ``[-0.5, 0.5]``, plus its thickness).
+_WALL_HALF_LENGTH = 0.5
+_T = 0.05  # half-thickness of the wall
 
 POINT_LAYOUT = NavigationLayout(
     name="point",
     arena=(-1.0, 1.0, -1.0, 1.0),
-    walls=(
-        # back wall of the cup, between the start and the goal
-        Box(_CUP_BACK_X, 0.0, _T, _CUP_HALF_HEIGHT + _T),
-        # arms of the cup, opening towards the start
-        Box((_CUP_FRONT_X + _CUP_BACK_X) / 2, _CUP_HALF_HEIGHT, (_CUP_BACK_X - _CUP_FRONT_X) / 2, _T),
-        Box((_CUP_FRONT_X + _CUP_BACK_X) / 2, -_CUP_HALF_HEIGHT, (_CUP_BACK_X - _CUP_FRONT_X) / 2, _T),
-    ),
+    walls=(Box(_WALL_X, 0.0, _T, _WALL_HALF_LENGTH + _T),),
     start_low=(-0.85, -0.1),
     start_high=(-0.7, 0.1),
     goal=(0.7, 0.0),
@@ -39,9 +32,9 @@ POINT_ROUTES: tuple[str, ...] = ("did not pass", "above", "below")
 
 
 def point_route_class(positions: torch.Tensor) -> torch.Tensor:
-    """Which way round the cup each trajectory went: 0 did not pass, 1 above, 2 below.
+    """Which way round the wall each trajectory went: 0 did not pass, 1 above, 2 below.
 
-    A trajectory has passed the wall once it is beyond the cup's back wall (``x > 0 + wall``);
+    A trajectory has passed the wall once it is beyond it (``x > 0 + half-thickness``);
     its class is the side (sign of y) at the first such step. Symmetric about ``y = 0``, so the two
     ways round are equally long.
 
@@ -60,7 +53,7 @@ def point_route_class(positions: torch.Tensor) -> torch.Tensor:
         [1, 2, 0]
     """
     positions = _check_positions(positions)
-    beyond = positions[..., 0] > _CUP_BACK_X + _T
+    beyond = positions[..., 0] > _WALL_X + _T
     idx, passed = first_crossing_index(beyond)
     y = positions[..., 1].gather(-1, idx.unsqueeze(-1)).squeeze(-1)
     side = torch.where(y >= 0, 1, 2)
@@ -77,9 +70,9 @@ def _check_positions(positions: torch.Tensor) -> torch.Tensor:
 class PointEnv(NavigationEnv):
     """POINT (paper Sec. IV-A): reach the goal on the right from a random start on the left.
 
-    A cup-shaped wall, invisible to the agent and opening towards the start, lies between start and
-    goal: heading straight for the goal ends in the cup. It can be passed above or below by routes of
-    equal length. 200 steps per episode; see :class:`NavigationEnv` for observation, action, reward.
+    A wall, invisible to the agent, lies between start and goal: heading straight for the goal ends
+    against its middle, and every step towards either end of it first costs reward. It can be passed
+    above or below by routes of equal length. 200 steps per episode; see :class:`NavigationEnv` for observation, action, reward.
 
     Args:
         num_envs: number of copies, an int or a batch shape such as ``(agents, envs_per_agent)``.
