@@ -291,12 +291,38 @@ class PopulationCollector(BaseCollector):
         return self._collector.set_seed(seed, static_seed=static_seed)
 
     def state_dict(self) -> OrderedDict:
-        """The inner TorchRL collector's state dict (policy weights, env state, frame counts)."""
-        return self._collector.state_dict()
+        """The inner TorchRL collector's state dict (policy weights, frame counts), and where the rollout stands.
+
+        When the environment can snapshot its simulation (``simulation_state``, as the MuJoCo tasks do) and
+        collection runs in this process, the state also holds that snapshot and the collector's current
+        step (observations mid-episode), so that a collector loaded from it yields exactly the batches this
+        one would have; otherwise loading it starts fresh episodes.
+        """
+        state = self._collector.state_dict()
+        env = self._simulation_env()
+        carrier = getattr(self._collector, "_carrier", None)
+        if env is not None and carrier is not None:
+            state["carrier"] = carrier.clone()
+            state["simulation"] = env.simulation_state()
+        return state
 
     def load_state_dict(self, state_dict: OrderedDict) -> None:
         """Loads a state dict written by :meth:`state_dict`."""
+        state_dict = OrderedDict(state_dict)
+        carrier, simulation = state_dict.pop("carrier", None), state_dict.pop("simulation", None)
         self._collector.load_state_dict(state_dict)
+        env = self._simulation_env()
+        if env is not None and carrier is not None and simulation is not None:
+            env.load_simulation_state(simulation)
+            self._collector._carrier = carrier.clone()
+
+    def _simulation_env(self) -> EnvBase | None:
+        """The in-process environment, if it can snapshot its simulation."""
+        if self.num_workers > 1:
+            return None
+        env = self._collector.env
+        env = getattr(env, "base_env", env)
+        return env if hasattr(env, "simulation_state") else None
 
     def shutdown(
         self, timeout: float | None = None, close_env: bool = True, raise_on_error: bool = True

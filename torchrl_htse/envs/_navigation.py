@@ -177,6 +177,28 @@ class NavigationEnv(EnvBase):
             device=self.device,
         )
 
+    def simulation_state(self) -> dict:
+        """Everything that decides what the next steps and resets give: physics, step counts, start generator.
+
+        With :meth:`load_simulation_state` it lets a checkpoint continue a batch mid-episode exactly.
+
+        Examples:
+            >>> from torchrl_htse.envs import PointEnv
+            >>> env = PointEnv(3, seed=0)
+            >>> td = env.reset().set("action", torch.full((3, 2), 0.5))
+            >>> saved = env.simulation_state()
+            >>> first = env.step(td.clone())["next", "position"]
+            >>> env.load_simulation_state(saved)
+            >>> torch.equal(env.step(td.clone())["next", "position"], first)
+            True
+        """
+        return {**self.simulator.get_state(), "start_generator": self._rng.bit_generator.state}
+
+    def load_simulation_state(self, state: dict) -> None:
+        """Restore what :meth:`simulation_state` returned."""
+        self.simulator.set_state(state)
+        self._rng.bit_generator.state = state["start_generator"]
+
     def _set_seed(self, seed: int | None) -> None:
         self._rng = np.random.default_rng(seed)
 

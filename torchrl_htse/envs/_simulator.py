@@ -150,6 +150,21 @@ class PointMassSimulator:
         self._state[:, 0] = 0.0  # keep simulated time bounded; nothing here depends on it
         self.steps += 1
 
+    def get_state(self) -> dict[str, np.ndarray]:
+        """Copies of the physics state of every copy and its step count, for checkpoints."""
+        return {"physics": self._state.copy(), "steps": self.steps.copy()}
+
+    def set_state(self, state: dict[str, np.ndarray]) -> None:
+        """Restore what :meth:`get_state` returned (same number of copies)."""
+        physics, steps = np.asarray(state["physics"]), np.asarray(state["steps"])
+        if physics.shape != self._state.shape or steps.shape != self.steps.shape:
+            raise ValueError(
+                f"state holds {physics.shape[0]} copies of shape {physics.shape[1:]}, the simulator "
+                f"{self._state.shape[0]} of shape {self._state.shape[1:]}"
+            )
+        self._state[:] = physics
+        self.steps[:] = steps
+
     def reward(self) -> np.ndarray:
         """Reward of the current positions, ``[num_envs]`` (see :func:`navigation_reward`)."""
         return navigation_reward(self.position, self.goal, self.reward_kind)

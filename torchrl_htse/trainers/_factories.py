@@ -108,12 +108,22 @@ class Population:
     ppo: PopulationPPO
 
     def state_dict(self) -> dict:
-        """Actor and critic parameters of every agent, and the optimiser state, for checkpoints."""
-        return {"ppo": self.ppo.state_dict(), "optimizer": self.ppo.optimizer.state_dict()}
+        """For checkpoints: every agent's actor and critic, the optimiser, the minibatch generator, and the
+        collector (with the simulation mid-episode where the task can snapshot it, so a resumed run goes
+        on exactly as an unbroken one)."""
+        state = {"ppo": self.ppo.state_dict(), "optimizer": self.ppo.optimizer.state_dict()}
+        if self.ppo.generator is not None:
+            state["minibatch_generator"] = self.ppo.generator.get_state()
+        state["collector"] = self.collector.state_dict()
+        return state
 
     def load_state_dict(self, state: dict) -> None:
         self.ppo.load_state_dict(state["ppo"])
         self.ppo.optimizer.load_state_dict(state["optimizer"])
+        if self.ppo.generator is not None and "minibatch_generator" in state:
+            self.ppo.generator.set_state(state["minibatch_generator"])
+        if "collector" in state:
+            self.collector.load_state_dict(state["collector"])
         self.collector.update_policy_weights_()
 
 
