@@ -1,7 +1,7 @@
 """HTSE against DvD-PPO and QD-PPO on one task, with the same PPO budget (paper Fig. 3 and its table).
 
 Every seed of every method is one subprocess of its recipe (``recipes/htse_<env>.py``,
-``recipes/dvd_ppo.py``, ``recipes/qd_ppo.py``), run one after the other, each in its own folder:
+``recipes/dvd_ppo.py``, ``recipes/qd_ppo.py``), run one after the other (``--jobs 2``: two at a time), each in its own folder:
 
     <out-dir>/runs/<method>/seed<s>/<recipe>-<time>/   (the recipe's run directory)
     <out-dir>/runs/<method>/seed<s>/log.txt            (its stdout and stderr)
@@ -43,6 +43,7 @@ import statistics
 import subprocess
 import sys
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -338,7 +339,7 @@ def _frames(row: dict[str, Any]) -> str:
     return text
 
 
-def markdown_table(rows: list[dict[str, Any]], env: str) -> str:
+def markdown_table(rows: list[dict[str, Any]], env: str, jobs: int = 1) -> str:
     """The table as markdown, with a line on what it was measured on."""
     header = [
         "method",
@@ -379,7 +380,7 @@ def markdown_table(rows: list[dict[str, Any]], env: str) -> str:
             if all(row["process_wall_time"] for row in rows)
             else "partly from the runs' summary.json, which counts from the start of PPO training only, "
         )
-        + "one run at a time.",
+        + ("one run at a time." if jobs == 1 else f"up to {jobs} runs at a time on the same cores."),
     ]
     return "\n".join(lines) + "\n"
 
@@ -404,7 +405,9 @@ def aggregate(out_dir: Path, env: str, figure_seed: int | None) -> list[dict[str
     if seed is not None:
         plot_best5_side_by_side(results, seed, out_dir / "best5_trajectories.png")
     rows = table_rows(results)
-    (out_dir / "table.md").write_text(markdown_table(rows, env))
+    jobs_file = out_dir / "jobs.json"
+    jobs = json.loads(jobs_file.read_text())["jobs"] if jobs_file.exists() else 1
+    (out_dir / "table.md").write_text(markdown_table(rows, env, jobs))
     print(f"wrote {out_dir / 'table.md'}")
     json_rows = [
         {**row, "runs": [str(results[row["method"]][s]["run"].relative_to(out_dir)) for s in row["seeds"]]}
@@ -434,6 +437,12 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     )
     parser.add_argument("--table-only", action="store_true", help="only aggregate the finished runs")
     parser.add_argument(
+        "--jobs",
+        type=int,
+        default=1,
+        help="runs at a time (default: 1; more share the cores and slow each run)",
+    )
+    parser.add_argument(
         "--figure-seed", type=int, default=None, help="seed of the best-5 figure (default: the first)"
     )
     budget = parser.add_argument_group("budget (default: the HTSE recipe's)")
@@ -457,10 +466,24 @@ def main(argv: list[str] | None = None) -> None:
         if args.checkpoint_interval is not None:
             shared["checkpoint_interval"] = args.checkpoint_interval
         htse = {**shared, **{k: chosen[k] for k in HTSE_ONLY}}
-        for seed in range(args.seeds):
-            for method in METHODS:
-                run_one(method, args.env, seed, htse if method == "HTSE" else shared, out_dir)
+        tasks = [(method, seed) for seed in range(args.seeds) for method in METHODS]
+        with ThreadPoolExecutor(max_workers=args.jobs) as pool:  # each run is its own process
+            futures = [
+                pool.submit(run_one, method, args.env, seed, htse if method == "HTSE" else shared, out_dir)
+                for method, seed in tasks
+            ]
+            for future in futures:
+                future.result()
+        record_jobs(out_dir, args.jobs)
     aggregate(out_dir, args.env, args.figure_seed)
+
+
+def record_jobs(out_dir: Path, jobs: int) -> None:
+    """Remember the largest number of runs that shared the machine (their wall times depend on it)."""
+    path = out_dir / "jobs.json"
+    previous = json.loads(path.read_text())["jobs"] if path.exists() else 1
+    out_dir.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps({"jobs": max(previous, jobs)}) + "\n")
 
 
 if __name__ == "__main__":

@@ -36,8 +36,9 @@ def table_cells(out: Path) -> dict[str, list[str]]:
 
 def test_compare_runs_every_method_and_aggregates(tmp_path):
     out = tmp_path / "compare"
-    result = run_compare("--seeds", "2", "--out-dir", str(out), *TINY)
+    result = run_compare("--seeds", "2", "--jobs", "2", "--out-dir", str(out), *TINY)
     assert result.returncode == 0, result.stdout[-2000:] + result.stderr[-3000:]
+    assert "up to 2 runs at a time" in (out / "table.md").read_text()
     for name in ["median_agent_curve.png", "best5_trajectories.png", "table.md", "compare.json"]:
         assert (out / name).exists(), name
 
