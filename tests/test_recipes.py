@@ -1,4 +1,4 @@
-"""Smoke tests: every recipe runs end to end as a subprocess with a tiny budget."""
+"""Every recipe runs end to end as a subprocess with a tiny budget; the default POINT run solves it (slow)."""
 
 from __future__ import annotations
 
@@ -6,6 +6,8 @@ import json
 import subprocess
 import sys
 from pathlib import Path
+
+import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -244,3 +246,15 @@ def test_dvd_ppo_runs_on_the_intersection(tmp_path):
     (run,) = tmp_path.iterdir()
     assert run.name.startswith("dvd_ppo_intersection-")
     assert "collision_rate" in json.loads((run / "summary.json").read_text())["final"]
+
+
+@pytest.mark.slow
+def test_default_htse_point_run_solves_point(tmp_path):
+    """``python recipes/htse_point.py`` with its defaults (about 10 minutes on 2 cores): at least half the
+    agents reach the goal, and among them both ways round the wall."""
+    result = run_recipe("htse_point.py", "--runs", str(tmp_path), "--no-progress", timeout=3600)
+    assert result.returncode == 0, result.stderr[-3000:]
+    (run,) = tmp_path.iterdir()
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["final"]["success_rate"] >= 0.5, summary["final_returns"]
+    assert summary["final"]["routes_successful"] == 2, summary["routes"]
