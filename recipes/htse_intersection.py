@@ -48,6 +48,14 @@ class Config(PointConfig):
     """environment steps per environment per PPO iteration (two 80-step episodes)"""
     data_frames: int = 160_000
     """frames the data policy collects into the trajectory dataset"""
+    iterations: int = 300
+    """PPO iterations of the population"""
+    eval_interval: int = 10
+    """iterations between deterministic evaluations of all agents"""
+    checkpoint_interval: int = 10
+    """iterations between checkpoints"""
+    exploration_scale: float = 0.3
+    """initial action-noise scale (pre-tanh) of every new agent (behaviour cloning fits the mean only)"""
 
     def validate(self) -> None:
         super().validate()

@@ -25,7 +25,7 @@ class Config(PointConfig):
     """task: point or maze"""
     selection_interval: int = 100
     """M, iterations between selections (paper: 100 on MAZE)"""
-    iterations: int = 600
+    iterations: int = 1200
     """PPO iterations of the population"""
     data_frames: int = 640_000
     """frames the data policy collects into the trajectory dataset"""

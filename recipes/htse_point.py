@@ -42,8 +42,18 @@ class Config(HTSEConfig):
     """task: point or maze"""
     selection_interval: int = 50
     """M, iterations between selections (paper: 50 on POINT)"""
-    exploration_scale: float = 0.3
-    """initial action-noise scale of every new agent (behaviour cloning fits the mean only)"""
+    steps_per_iteration: int = 100
+    """environment steps per environment per PPO iteration (half an episode: more, shorter iterations
+    give more selections, and so more fresh agents, for the same frames)"""
+    iterations: int = 1000
+    """PPO iterations of the population"""
+    eval_interval: int = 25
+    """iterations between deterministic evaluations of all agents"""
+    checkpoint_interval: int = 25
+    """iterations between checkpoints"""
+    exploration_scale: float = 1.0
+    """initial action-noise scale (pre-tanh) of every new agent: behaviour cloning fits the mean only;
+    1.0 is the data policy's initial scale"""
 
 
 def main(cfg: Config) -> dict:
