@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 import torch
 from gymnasium.utils.env_checker import check_env as gym_check_env
+from tensordict import TensorDict
 from torchrl.envs import GymEnv, SerialEnv
 from torchrl.envs.utils import check_env_specs
 
@@ -297,3 +298,24 @@ def test_gymnasium_id_in_torchrl_gymenv():
     td = serial.rollout(5)
     assert td["next", "observation"].shape == (2, 5, 6)
     serial.close()
+
+
+def test_simulation_state_continues_mid_episode_and_refuses_another_batch():
+    env = PointEnv(4, seed=0)
+    td = env.reset()
+    for _ in range(7):  # mid-episode, some copies moving
+        td = env.rand_step(td)["next"].exclude("reward", "done", "terminated", "truncated")
+    saved = env.simulation_state()
+    actions = torch.rand(5, 4, 2) * 2 - 1
+
+    def play():
+        out = []
+        for a in actions:
+            out.append(env.step(TensorDict({"action": a}, batch_size=[4]))["next", "position"])
+        return torch.stack(out)
+
+    first = play()
+    env.load_simulation_state(saved)
+    torch.testing.assert_close(play(), first, rtol=0, atol=0)
+    with pytest.raises(ValueError, match="copies"):
+        PointEnv(3, seed=0).load_simulation_state(saved)
