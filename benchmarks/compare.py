@@ -117,6 +117,14 @@ def flags(values: dict[str, Any]) -> list[str]:
     return out
 
 
+def relative_to_root(path: Path) -> Path:
+    """``path`` relative to the repository (the recipes' working directory) when it lies inside it."""
+    try:
+        return path.resolve().relative_to(ROOT)
+    except ValueError:
+        return path
+
+
 def seed_dir(out_dir: Path, method: str, seed: int) -> Path:
     return out_dir / "runs" / method / f"seed{seed}"
 
@@ -148,7 +156,7 @@ def run_one(method: str, env: str, seed: int, budget: dict[str, Any], out_dir: P
     folder.mkdir(parents=True, exist_ok=True)
     script = recipe_script(method, env)
     if run is not None:  # interrupted: continue from its last checkpoint with its saved config
-        command = [sys.executable, str(script), "--resume", str(run), "--no-progress"]
+        command = [sys.executable, str(script), "--resume", str(relative_to_root(run)), "--no-progress"]
     else:
         extra = [] if method == "HTSE" else ["--env", env]
         command = [
@@ -156,7 +164,7 @@ def run_one(method: str, env: str, seed: int, budget: dict[str, Any], out_dir: P
             str(script),
             *extra,
             "--runs",
-            str(folder),
+            str(relative_to_root(folder)),  # saved in config.json and summary.json: keep it portable
             "--seed",
             str(seed),
             "--no-progress",
