@@ -445,6 +445,13 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     )
     parser.add_argument("--table-only", action="store_true", help="only aggregate the finished runs")
     parser.add_argument(
+        "--methods",
+        nargs="+",
+        default=list(METHODS),
+        choices=list(METHODS),
+        help="methods to run (default: all); the table always shows every method with finished runs",
+    )
+    parser.add_argument(
         "--jobs",
         type=int,
         default=1,
@@ -474,7 +481,7 @@ def main(argv: list[str] | None = None) -> None:
         if args.checkpoint_interval is not None:
             shared["checkpoint_interval"] = args.checkpoint_interval
         htse = {**shared, **{k: chosen[k] for k in HTSE_ONLY}}
-        tasks = [(method, seed) for seed in range(args.seeds) for method in METHODS]
+        tasks = [(method, seed) for seed in range(args.seeds) for method in METHODS if method in args.methods]
         with ThreadPoolExecutor(max_workers=args.jobs) as pool:  # each run is its own process
             futures = [
                 pool.submit(run_one, method, args.env, seed, htse if method == "HTSE" else shared, out_dir)
