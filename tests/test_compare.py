@@ -61,6 +61,12 @@ def test_compare_runs_every_method_and_aggregates(tmp_path):
     # finished runs are skipped, not run again; a budget that differs from theirs is refused
     again = run_compare("--seeds", "2", "--out-dir", str(out), *TINY)
     assert again.returncode == 0 and again.stdout.count("done already") == 6, again.stdout
+    # --methods runs only those methods; the table still shows every method with finished runs
+    dvd_only = run_compare("--seeds", "3", "--methods", "DvD-PPO", "--out-dir", str(out), *TINY)
+    assert dvd_only.returncode == 0, dvd_only.stderr[-3000:]
+    assert dvd_only.stdout.count("done already") == 2 and "DvD-PPO seed 2: running" in dvd_only.stdout
+    assert "HTSE seed 2" not in dvd_only.stdout and "QD-PPO seed 2" not in dvd_only.stdout
+    assert [cells[0] for cells in table_cells(out).values()] == ["2", "3", "2"]
     other = run_compare("--seeds", "1", "--out-dir", str(out), *TINY, "--iterations", "3")
     assert other.returncode != 0 and "another budget" in other.stderr
 
