@@ -79,9 +79,7 @@ def load_events(run: Path) -> list[dict[str, Any]]:
     path = run / "selections.json"
     if not path.exists():
         raise FileNotFoundError(f"runs: {str(run)!r} holds no selections.json (is it an HTSE run directory?)")
-    payload = json.loads(path.read_text())
-    events = payload["events"] if isinstance(payload, dict) else payload
-    return sorted(events, key=lambda e: e["iteration"])
+    return sorted(json.loads(path.read_text()), key=lambda e: e["iteration"])
 
 
 def main(argv: list[str] | None = None) -> dict[str, dict[str, int]]:

@@ -28,7 +28,7 @@ def test_counts_on_a_hand_made_history(tmp_path, capsys):
     ]
     run = tmp_path / "run"
     run.mkdir()
-    (run / "selections.json").write_text(json.dumps({"events": events[::-1]}))  # order restored by iteration
+    (run / "selections.json").write_text(json.dumps(events[::-1]))  # order restored by iteration
     result = selection_flow.main([str(run), "--out", str(tmp_path / "flow.json")])
     flow = result[str(run)]
     assert flow == {
