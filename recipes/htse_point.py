@@ -93,7 +93,7 @@ def main(cfg: Config) -> dict:
         stats = population.ppo.update(batch)
         population.collector.update_policy_weights_()
         run.log(iteration, {f"train/{k}": v.nanmean().item() for k, v in stats.items()})
-        if iteration % cfg.selection_interval == 0 and iteration < cfg.iterations:  # keep the last population
+        if cfg.selects_after(iteration):
             before = report.snapshot(iteration, population.collector)
             event = controller.select_and_mutate(iteration, before.rollout, before.route_classes)
             styles = {f"select/{k}": v for k, v in before.metrics.items() if k.startswith("style_")}

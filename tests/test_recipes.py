@@ -106,6 +106,16 @@ def test_htse_point_runs_end_to_end_and_resumes(tmp_path):
     assert [s["iteration"] for s in json.loads((run / "selections.json").read_text())] == [2, 4, 6]
 
 
+def test_htse_point_trains_the_last_population_without_selections(tmp_path):
+    result = run_recipe(
+        "htse_point.py", *TINY_HTSE, "--iterations", "7", "--final-iterations", "3", "--runs", str(tmp_path)
+    )
+    assert result.returncode == 0, result.stderr[-3000:]
+    (run,) = tmp_path.iterdir()
+    assert [s["iteration"] for s in json.loads((run / "selections.json").read_text())] == [2]
+    assert json.loads((run / "summary.json").read_text())["selections"] == 1
+
+
 def test_htse_recipe_refuses_bad_config(tmp_path):
     result = run_recipe("htse_point.py", "--theta", "1.5", "--runs", str(tmp_path))
     assert result.returncode != 0 and "theta" in result.stderr

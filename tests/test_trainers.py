@@ -24,12 +24,23 @@ from torchrl_htse.trainers import HTSEConfig, PopulationConfig, RecipeRun, confi
         ("num_keep", 10),
         ("embedding_batch", 2),
         ("window", 0),
+        ("final_iterations", -1),
+        ("final_iterations", 300),
     ],
 )
 def test_config_validation_names_the_field(field, value):
     cfg = HTSEConfig(**{field: value})
     with pytest.raises(ValueError, match=field):
         cfg.validate()
+
+
+def test_selections_stop_before_the_final_iterations():
+    cfg = HTSEConfig(iterations=500, selection_interval=50)
+    assert [i for i in range(1, 501) if cfg.selects_after(i)] == list(range(50, 500, 50)), "none after the last"
+    cfg = HTSEConfig(iterations=500, selection_interval=50, final_iterations=200)
+    assert [i for i in range(1, 501) if cfg.selects_after(i)] == [50, 100, 150, 200, 250]
+    cfg = HTSEConfig(iterations=500, selection_interval=50, final_iterations=199)
+    assert [i for i in range(1, 501) if cfg.selects_after(i)][-1] == 300
 
 
 def test_config_round_trips_through_json(tmp_path):
