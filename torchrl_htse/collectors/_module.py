@@ -21,6 +21,7 @@ from torchrl.data import Composite, TensorSpec
 from torchrl.modules import ProbabilisticActor, TanhNormal
 
 from torchrl_htse._keys import ACTION, ACTION_LOG_PROB
+from torchrl_htse.modules import ReplayScoredActor
 
 __all__ = ["PopulationModule", "make_population_actor"]
 
@@ -314,7 +315,7 @@ def make_population_actor(
         distribution_kwargs = {}
         if space is not None and hasattr(space, "low"):
             distribution_kwargs = {"low": space.low, "high": space.high}
-    return ProbabilisticActor(
+    return ReplayScoredActor(
         population,
         in_keys=["loc", "scale"],
         spec=action_spec,

@@ -11,13 +11,14 @@ from tensordict.utils import NestedKey
 from torch import nn
 from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
-from torchrl.modules import MLP, ProbabilisticActor, TanhNormal, ValueOperator
+from torchrl.modules import MLP, TanhNormal, ValueOperator
 from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
 
 from torchrl_htse._keys import DONE, NEXT, OBSERVATION, POSITION, REWARD
 from torchrl_htse.data._dataset import TrajectoryDataset
 from torchrl_htse.data._windows import window_starts
+from torchrl_htse.modules import ReplayScoredActor
 from torchrl_htse.modules._validation import check_non_negative, check_positive, check_positive_int
 from torchrl_htse.objectives import trajectory_distance
 
@@ -118,7 +119,7 @@ class NoveltySearchPolicy:
             MLP(in_features=observation_dim, out_features=2 * action_dim, num_cells=list(num_cells)),
             NormalParamExtractor(),
         )
-        self.actor = ProbabilisticActor(
+        self.actor = ReplayScoredActor(
             TensorDictModule(actor_net, in_keys=[observation_key], out_keys=["loc", "scale"]),
             in_keys=["loc", "scale"],
             spec=action_spec,

@@ -3,12 +3,15 @@
 * :class:`TrajectoryEncoder` q_phi(z | tau), :class:`TrajectoryDecoder` p_theta(tau | z) and the
   :class:`TrajectoryVAE` that ties them;
 * :class:`ZConditionedActor` pi_psi(s, z), the z-aligned policy, whose
-  :meth:`~ZConditionedActor.clone_with_fixed_z` gives a population member.
+  :meth:`~ZConditionedActor.clone_with_fixed_z` gives a population member;
+* :class:`ReplayScoredActor`, the sampling actor of every PPO learner here: its log-probabilities are
+  the ones the PPO loss recomputes from the stored actions.
 """
 
 from __future__ import annotations
 
+from torchrl_htse.modules._replay_scored_actor import ReplayScoredActor
 from torchrl_htse.modules._trajectory_vae import TrajectoryDecoder, TrajectoryEncoder, TrajectoryVAE
 from torchrl_htse.modules._z_actor import ZConditionedActor
 
-__all__ = ["TrajectoryDecoder", "TrajectoryEncoder", "TrajectoryVAE", "ZConditionedActor"]
+__all__ = ["ReplayScoredActor", "TrajectoryDecoder", "TrajectoryEncoder", "TrajectoryVAE", "ZConditionedActor"]

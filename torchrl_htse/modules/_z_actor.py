@@ -13,6 +13,7 @@ from torchrl.data import Bounded
 from torchrl.modules import MLP, ProbabilisticActor, TanhNormal
 
 from torchrl_htse._keys import ACTION, OBSERVATION, Z
+from torchrl_htse.modules._replay_scored_actor import ReplayScoredActor
 from torchrl_htse.modules._validation import check_positive_int
 
 __all__ = ["ZConditionedActor"]
@@ -201,7 +202,7 @@ class ZConditionedActor(ProbabilisticActor):
         module = TensorDictModule(
             fixed, in_keys=[self.observation_key], out_keys=[self.loc_key, self.scale_key]
         )
-        return ProbabilisticActor(
+        return ReplayScoredActor(
             module,
             in_keys=[self.loc_key, self.scale_key],
             out_keys=[self.action_key],

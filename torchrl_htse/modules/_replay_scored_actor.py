@@ -1,0 +1,53 @@
+"""A sampling actor whose log-probabilities are the ones a PPO loss recomputes from the stored actions."""
+
+from __future__ import annotations
+
+from tensordict import TensorDictBase
+from torchrl.modules import ProbabilisticActor
+
+__all__ = ["ReplayScoredActor"]
+
+
+class ReplayScoredActor(ProbabilisticActor):
+    """A :class:`~torchrl.modules.ProbabilisticActor` that scores each action as it will be re-scored later.
+
+    A ``TanhNormal`` actor scores its own samples with the Gaussian value that generated them. A PPO loss
+    cannot: it only has the stored action and recovers the Gaussian value as ``atanh(action)``. Where
+    ``tanh`` saturates in float32 (``|action|`` within about ``1e-6`` of the bound) that inverse is not the
+    generating value, and the two log-probabilities of the same action under the same weights differ, by
+    tens of nats for a policy that pushes full-speed actions. The importance ratio of those samples is then
+    ``exp(tens)`` before any update: the clipped objective takes their unclipped, huge terms whenever the
+    advantage has the other sign, and the update leaves the trust region (KL around 1 per iteration
+    instead of 0.01).
+
+    This actor samples as its parent does, then writes the log-probability recomputed from the written
+    action by a fresh distribution (no cached pre-image), which is exactly what
+    :class:`~torchrl.objectives.ClipPPOLoss` computes at the first epoch: the ratio starts at 1 for every
+    sample. Arguments are those of :class:`~torchrl.modules.ProbabilisticActor`.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from tensordict.nn import TensorDictModule
+        >>> from torchrl.envs.utils import ExplorationType, set_exploration_type
+        >>> from torchrl.modules import TanhNormal
+        >>> net = TensorDictModule(lambda obs: (obs + 9.0, torch.ones_like(obs)), ["observation"], ["loc", "scale"])
+        >>> actor = ReplayScoredActor(net, in_keys=["loc", "scale"], distribution_class=TanhNormal,
+        ...                           return_log_prob=True)
+        >>> td = TensorDict(observation=torch.zeros(1000, 1), batch_size=[1000])
+        >>> with set_exploration_type(ExplorationType.RANDOM):
+        ...     td = actor(td)
+        >>> replayed = actor.get_dist(td).log_prob(td["action"])  # what the PPO loss computes
+        >>> torch.equal(replayed, td["action_log_prob"])
+        True
+    """
+
+    def forward(self, tensordict: TensorDictBase = None, tensordict_out: TensorDictBase | None = None, **kwargs):
+        out = super().forward(tensordict, tensordict_out, **kwargs)
+        sampler = self.module[-1]
+        key = sampler.log_prob_key
+        if key in out.keys(include_nested=True):
+            dist = sampler.build_dist_from_params(out)
+            (action_key,) = sampler.dist_sample_keys
+            out.set(key, dist.log_prob(out.get(action_key).clone()))
+        return out
