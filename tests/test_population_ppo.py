@@ -194,6 +194,24 @@ def test_one_update_lowers_the_loss_on_a_fixed_batch(batch):
     assert (after < before).all(), (before, after)
 
 
+def test_collected_log_probs_are_the_ones_the_loss_recomputes_at_saturation():
+    """Full-speed policies saturate tanh in float32: the ratio must still start at exactly 1."""
+    actor, critic, nets, _ = make_agents(seed=5)
+    with torch.no_grad():
+        for i in range(N):
+            last = nets[i].module[2]
+            last.bias[:2] = 9.0  # loc far past atanh(1 - 1e-6)
+    actor = make_population_actor(nets, PointEnv(1).action_spec_unbatched)
+    data = collect_point_batch(actor, N, E, T)
+    assert (data["action"].abs() > 0.99999).float().mean() > 0.5, "the batch must saturate"
+    ppo = PopulationPPO(actor, critic, num_epochs=1, minibatch_size=64)
+    with torch.no_grad():
+        replayed = ppo.loss_module.actor_network.get_dist(data.select("observation")).log_prob(data["action"])
+    torch.testing.assert_close(replayed, data["action_log_prob"], rtol=0, atol=1e-5)
+    stats = ppo.update(data.clone())
+    assert (stats["kl"] < 0.1).all(), stats["kl"]
+
+
 def test_statistics_are_per_agent_and_finite(batch):
     actor, critic, _, _ = make_agents(seed=4)
     ppo = PopulationPPO(actor, critic, num_epochs=1, minibatch_size=64, entropy_coeff=0.01)
