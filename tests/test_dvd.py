@@ -15,6 +15,7 @@ from torchrl.modules import ValueOperator
 
 from torchrl_htse.collectors import PopulationModule, make_population_actor
 from torchrl_htse.envs import PointEnv
+from torchrl_htse.modules import LOC_BOUND
 from torchrl_htse.objectives import DvDLoss, dvd_kernel, dvd_log_det
 from torchrl_htse.population import DvDBandit, PopulationPPO
 
@@ -108,7 +109,8 @@ def test_embeddings_are_the_deterministic_actions_of_a_tanh_normal_actor():
     population = actor.module[0]
     for i in range(N):
         loc = population.agent_module(i)(states.clone())["loc"]
-        torch.testing.assert_close(embeddings[i], torch.tanh(loc).reshape(-1))  # POINT actions in [-1, 1]
+        action = torch.tanh(LOC_BOUND * torch.tanh(loc / LOC_BOUND))  # bounded location, then the squash
+        torch.testing.assert_close(embeddings[i], action.reshape(-1))  # POINT actions in [-1, 1]
 
 
 def test_states_are_shared_and_drawn_from_the_whole_batch():

@@ -18,6 +18,7 @@ from torchrl.objectives.value import GAE
 
 from torchrl_htse.collectors import PopulationCollector, PopulationModule, make_population_actor
 from torchrl_htse.envs import POINT_LAYOUT, NavigationEnv, PointEnv
+from torchrl_htse.modules import tanh_normal_kwargs
 from torchrl_htse.population import (
     PopulationAdam,
     PopulationPPO,
@@ -57,7 +58,7 @@ def single_actor(net: TensorDictModule) -> ProbabilisticActor:
     spec = PointEnv(1).action_spec_unbatched
     return ProbabilisticActor(
         net, ["loc", "scale"], spec=spec, distribution_class=TanhNormal,
-        distribution_kwargs={"low": spec.space.low, "high": spec.space.high}, return_log_prob=True,
+        distribution_kwargs=tanh_normal_kwargs(spec.space.low, spec.space.high), return_log_prob=True,
     )  # fmt: skip
 
 
@@ -200,10 +201,11 @@ def test_collected_log_probs_are_the_ones_the_loss_recomputes_at_saturation():
     with torch.no_grad():
         for i in range(N):
             last = nets[i].module[2]
-            last.bias[:2] = 9.0  # loc far past atanh(1 - 1e-6)
+            last.bias[:2] = 9.0  # loc at its bound
+            last.bias[2:] = 3.0  # and wide: a good share of samples beyond atanh(1 - 1e-6) = 7.25
     actor = make_population_actor(nets, PointEnv(1).action_spec_unbatched)
     data = collect_point_batch(actor, N, E, T)
-    assert (data["action"].abs() > 0.99999).float().mean() > 0.5, "the batch must saturate"
+    assert (data["action"].abs() > 0.99999).float().mean() > 0.1, "the batch must saturate"
     ppo = PopulationPPO(actor, critic, num_epochs=1, minibatch_size=64)
     with torch.no_grad():
         replayed = ppo.loss_module.actor_network.get_dist(data.select("observation")).log_prob(data["action"])

@@ -36,7 +36,9 @@ def test_config_validation_names_the_field(field, value):
 
 def test_selections_stop_before_the_final_iterations():
     cfg = HTSEConfig(iterations=500, selection_interval=50)
-    assert [i for i in range(1, 501) if cfg.selects_after(i)] == list(range(50, 500, 50)), "none after the last"
+    assert [i for i in range(1, 501) if cfg.selects_after(i)] == list(range(50, 500, 50)), (
+        "none after the last"
+    )
     cfg = HTSEConfig(iterations=500, selection_interval=50, final_iterations=200)
     assert [i for i in range(1, 501) if cfg.selects_after(i)] == [50, 100, 150, 200, 250]
     cfg = HTSEConfig(iterations=500, selection_interval=50, final_iterations=199)

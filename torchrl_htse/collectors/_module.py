@@ -21,7 +21,7 @@ from torchrl.data import Composite, TensorSpec
 from torchrl.modules import ProbabilisticActor, TanhNormal
 
 from torchrl_htse._keys import ACTION, ACTION_LOG_PROB
-from torchrl_htse.modules import ReplayScoredActor
+from torchrl_htse.modules import ReplayScoredActor, tanh_normal_kwargs
 
 __all__ = ["PopulationModule", "make_population_actor"]
 
@@ -283,7 +283,8 @@ def make_population_actor(
 
     Keyword Args:
         distribution_class: defaults to :class:`~torchrl.modules.TanhNormal`.
-        distribution_kwargs: defaults to ``low``/``high`` read from ``action_spec``.
+        distribution_kwargs: defaults to :func:`~torchrl_htse.modules.tanh_normal_kwargs` with
+            ``low``/``high`` read from ``action_spec`` (a TanhNormal with a bounded location).
         return_log_prob: write the log-probability of sampled actions (PPO needs it).
         log_prob_key: where to write it.
 
@@ -312,9 +313,10 @@ def make_population_actor(
     if distribution_kwargs is None:
         leaf = action_spec[ACTION] if isinstance(action_spec, Composite) else action_spec
         space = getattr(leaf, "space", None)
-        distribution_kwargs = {}
-        if space is not None and hasattr(space, "low"):
-            distribution_kwargs = {"low": space.low, "high": space.high}
+        bounded = space is not None and hasattr(space, "low")
+        distribution_kwargs = (
+            tanh_normal_kwargs(space.low, space.high) if bounded else tanh_normal_kwargs(-1.0, 1.0)
+        )
     return ReplayScoredActor(
         population,
         in_keys=["loc", "scale"],

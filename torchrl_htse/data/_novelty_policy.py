@@ -18,7 +18,7 @@ from torchrl.objectives.value import GAE
 from torchrl_htse._keys import DONE, NEXT, OBSERVATION, POSITION, REWARD
 from torchrl_htse.data._dataset import TrajectoryDataset
 from torchrl_htse.data._windows import window_starts
-from torchrl_htse.modules import ReplayScoredActor
+from torchrl_htse.modules import ReplayScoredActor, tanh_normal_kwargs
 from torchrl_htse.modules._validation import check_non_negative, check_positive, check_positive_int
 from torchrl_htse.objectives import trajectory_distance
 
@@ -124,7 +124,7 @@ class NoveltySearchPolicy:
             in_keys=["loc", "scale"],
             spec=action_spec,
             distribution_class=TanhNormal,
-            distribution_kwargs={"low": action_spec.space.low, "high": action_spec.space.high},
+            distribution_kwargs=tanh_normal_kwargs(action_spec.space.low, action_spec.space.high),
             return_log_prob=True,
         )
         self.critic = ValueOperator(

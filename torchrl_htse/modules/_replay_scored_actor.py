@@ -5,7 +5,30 @@ from __future__ import annotations
 from tensordict import TensorDictBase
 from torchrl.modules import ProbabilisticActor
 
-__all__ = ["ReplayScoredActor"]
+__all__ = ["LOC_BOUND", "ReplayScoredActor", "tanh_normal_kwargs"]
+
+#: Bound on the pre-tanh location of every TanhNormal policy here (``loc = b * tanh(loc_raw / b)``).
+#: ``tanh(5) = 0.9999``, full speed for any practical purpose, while a sample must still lie 2.25
+#: scales beyond the location to reach float32's ``tanh`` saturation at ``atanh(1 - 1e-6) = 7.25``.
+LOC_BOUND: float = 5.0
+
+
+def tanh_normal_kwargs(low, high) -> dict:
+    """``distribution_kwargs`` of a TanhNormal on ``[low, high]`` with its location bounded by :data:`LOC_BOUND`.
+
+    Unbounded, a policy that wants full-speed actions drives its location past the saturation point,
+    where the log-density of a stored action (scored at the clamped ``atanh``) becomes a spike that a
+    change of the location by 0.01 moves by nats: PPO's ratios and gradients are then dominated by
+    those samples. Bounded, the location stays where the density is smooth.
+
+    Examples:
+        >>> import torch
+        >>> from torchrl.modules import TanhNormal
+        >>> d = TanhNormal(torch.tensor([50.0]), torch.tensor([0.1]), **tanh_normal_kwargs(-1.0, 1.0))
+        >>> round(d.loc.item(), 3), round(d.deterministic_sample.item(), 4)
+        (5.0, 0.9999)
+    """
+    return {"low": low, "high": high, "tanh_loc": True, "upscale": LOC_BOUND}
 
 
 class ReplayScoredActor(ProbabilisticActor):
@@ -42,7 +65,9 @@ class ReplayScoredActor(ProbabilisticActor):
         True
     """
 
-    def forward(self, tensordict: TensorDictBase = None, tensordict_out: TensorDictBase | None = None, **kwargs):
+    def forward(
+        self, tensordict: TensorDictBase = None, tensordict_out: TensorDictBase | None = None, **kwargs
+    ):
         out = super().forward(tensordict, tensordict_out, **kwargs)
         sampler = self.module[-1]
         key = sampler.log_prob_key

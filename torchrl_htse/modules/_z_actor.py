@@ -13,7 +13,7 @@ from torchrl.data import Bounded
 from torchrl.modules import MLP, ProbabilisticActor, TanhNormal
 
 from torchrl_htse._keys import ACTION, OBSERVATION, Z
-from torchrl_htse.modules._replay_scored_actor import ReplayScoredActor
+from torchrl_htse.modules._replay_scored_actor import ReplayScoredActor, tanh_normal_kwargs
 from torchrl_htse.modules._validation import check_positive_int
 
 __all__ = ["ZConditionedActor"]
@@ -149,7 +149,7 @@ class ZConditionedActor(ProbabilisticActor):
             out_keys=[action_key],
             spec=Bounded(low, high, shape=(action_dim,)),
             distribution_class=TanhNormal,
-            distribution_kwargs={"low": float(low), "high": float(high)},
+            distribution_kwargs=tanh_normal_kwargs(float(low), float(high)),
             return_log_prob=return_log_prob,
         )
         self.observation_dim = observation_dim
@@ -208,6 +208,6 @@ class ZConditionedActor(ProbabilisticActor):
             out_keys=[self.action_key],
             spec=Bounded(self.low, self.high, shape=(self.action_dim,)),
             distribution_class=TanhNormal,
-            distribution_kwargs={"low": self.low, "high": self.high},
+            distribution_kwargs=tanh_normal_kwargs(self.low, self.high),
             return_log_prob=self.return_log_prob if return_log_prob is None else return_log_prob,
         )

@@ -169,7 +169,9 @@ class HTSEConfig(PopulationConfig):
             >>> [i for i in range(1, 301) if cfg.selects_after(i)]
             [50, 100, 150]
         """
-        return iteration % self.selection_interval == 0 and iteration + self.final_iterations < self.iterations
+        return (
+            iteration % self.selection_interval == 0 and iteration + self.final_iterations < self.iterations
+        )
 
 
 def config_from_dict(cls: type, values: dict) -> PopulationConfig:
