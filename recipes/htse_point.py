@@ -45,8 +45,9 @@ class Config(HTSEConfig):
     steps_per_iteration: int = 100
     """environment steps per environment per PPO iteration (half an episode: more, shorter iterations
     give more selections, and so more fresh agents, for the same frames)"""
-    iterations: int = 1000
-    """PPO iterations of the population"""
+    iterations: int = 700
+    """PPO iterations of the population (about 10 minutes on 2 cores; agents at the goal stop rising
+    after about 300 iterations, see the README)"""
     eval_interval: int = 25
     """iterations between deterministic evaluations of all agents"""
     checkpoint_interval: int = 25
