@@ -61,13 +61,14 @@ def test_policy_nets_are_fresh_and_fit_the_task():
 
 
 def test_baseline_population_keeps_htse_ppo_settings():
-    cfg = PopulationConfig(**SMALL, lr=1e-3, gamma=0.9)
+    cfg = PopulationConfig(**SMALL, lr=1e-3, gamma=0.9, gae_lambda=0.8)
     reference = make_population(cfg, make_policy_nets(cfg))
     population = make_baseline_population(cfg)
     for ppo in (reference.ppo, population.ppo):
         assert (ppo.minibatch_size, ppo.num_epochs) == (cfg.minibatch_size, cfg.ppo_epochs)
         assert ppo.optimizer.param_groups[0]["lr"] == cfg.lr
         assert float(ppo.advantage_module.gamma) == pytest.approx(cfg.gamma)
+        assert float(ppo.advantage_module.lmbda) == pytest.approx(cfg.gae_lambda)
     assert population.ppo.extra_loss is None and population.ppo.shared_critic is None
     assert population.collector.eval_env.batch_size == reference.collector.eval_env.batch_size
     reference.collector.shutdown()

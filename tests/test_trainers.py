@@ -19,6 +19,7 @@ from torchrl_htse.trainers import HTSEConfig, PopulationConfig, RecipeRun, confi
         ("iterations", 0),
         ("lr", 0.0),
         ("gamma", 1.5),
+        ("gae_lambda", 1.01),
         ("wandb_mode", "cloud"),
         ("theta", 1.0),
         ("num_keep", 10),

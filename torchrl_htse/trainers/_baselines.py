@@ -120,7 +120,7 @@ def make_baseline_population(
     """HTSE's population (:func:`~torchrl_htse.trainers.make_population`) of fresh agents, with the baseline's learner.
 
     Environments, collector, evaluation environment and PPO settings (``lr``, ``minibatch_size``,
-    ``ppo_epochs``, ``gamma``, seed) are those of :func:`~torchrl_htse.trainers.make_population`; only the
+    ``ppo_epochs``, ``gamma``, ``gae_lambda``, seed) are those of :func:`~torchrl_htse.trainers.make_population`; only the
     PPO learner is rebuilt, around ``critic`` (default: one critic per agent) and with the term
     ``extra_loss(actor)`` added to every minibatch's loss.
 
@@ -151,6 +151,7 @@ def make_baseline_population(
         minibatch_size=cfg.minibatch_size,
         num_epochs=cfg.ppo_epochs,
         gamma=cfg.gamma,
+        lmbda=cfg.gae_lambda,
         generator=torch.Generator().manual_seed(cfg.seed),
         extra_loss=None if extra_loss is None else extra_loss(population.actor),
     )

@@ -60,6 +60,8 @@ class PopulationConfig:
     """PPO minibatch, samples per agent (paper: 128)"""
     gamma: float = 0.99
     """discount (paper: 0.99)"""
+    gae_lambda: float = 0.95
+    """GAE lambda: how far advantages lean on sampled returns (1) rather than the critic (0)"""
     ppo_epochs: int = 4
     """PPO epochs per iteration"""
     eval_interval: int = 10
@@ -92,6 +94,8 @@ class PopulationConfig:
         require_positive(self, "lr")
         if not 0 <= self.gamma <= 1:
             raise ValueError(f"gamma must be in [0, 1], got {self.gamma!r}")
+        if not 0 <= self.gae_lambda <= 1:
+            raise ValueError(f"gae_lambda must be in [0, 1], got {self.gae_lambda!r}")
         if self.wandb_mode not in ("offline", "online", "disabled"):
             raise ValueError(f"wandb_mode must be offline, online or disabled, got {self.wandb_mode!r}")
 

@@ -162,6 +162,7 @@ def make_population(cfg: PopulationConfig, nets: Sequence[TensorDictModuleBase])
         minibatch_size=cfg.minibatch_size,
         num_epochs=cfg.ppo_epochs,
         gamma=cfg.gamma,
+        lmbda=cfg.gae_lambda,
         generator=torch.Generator().manual_seed(cfg.seed),
     )
     collector = PopulationCollector(
