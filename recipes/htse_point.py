@@ -52,6 +52,10 @@ class Config(HTSEConfig):
     """iterations between deterministic evaluations of all agents"""
     checkpoint_interval: int = 25
     """iterations between checkpoints"""
+    gae_lambda: float = 1.0
+    """GAE lambda: 1 takes advantages from sampled returns, with the critic only as baseline; every
+    selection gives half the agents a fresh critic, and with 0.95 its early guesses pulled fresh
+    agents to the wall (see the README)"""
     exploration_scale: float = 1.0
     """initial action-noise scale (pre-tanh) of every new agent: behaviour cloning fits the mean only;
     1.0 is the data policy's initial scale"""
