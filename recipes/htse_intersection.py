@@ -56,6 +56,10 @@ class Config(PointConfig):
     """iterations between checkpoints"""
     exploration_scale: float = 0.3
     """initial action-noise scale (pre-tanh) of every new agent (behaviour cloning fits the mean only)"""
+    gae_lambda: float = 0.95
+    """GAE lambda (the setting the intersection's results were measured with; POINT uses 1.0)"""
+    final_iterations: int | None = 0
+    """iterations at the end with no selection (0, as the intersection's results were measured)"""
 
     def validate(self) -> None:
         super().validate()

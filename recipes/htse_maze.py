@@ -29,6 +29,11 @@ class Config(PointConfig):
     """PPO iterations of the population"""
     data_frames: int = 640_000
     """frames the data policy collects into the trajectory dataset"""
+    gae_lambda: float = 0.95
+    """GAE lambda: with POINT's 1.0 an agent was at the goal in 3 of 48 evaluations (seed 0), with
+    0.95 in 13"""
+    final_iterations: int | None = 0
+    """iterations at the end with no selection (0: select every M iterations up to the end)"""
 
 
 if __name__ == "__main__":

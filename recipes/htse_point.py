@@ -52,6 +52,10 @@ class Config(HTSEConfig):
     """iterations between deterministic evaluations of all agents"""
     checkpoint_interval: int = 25
     """iterations between checkpoints"""
+    final_iterations: int | None = None
+    """iterations at the end with no selection; None: one interval M, so the agents mutated last train
+    over M iterations (100 with the defaults) and the final population is not half fresh agents
+    (0: select every M iterations up to the end, as the paper does)"""
     gae_lambda: float = 1.0
     """GAE lambda: 1 takes advantages from sampled returns, with the critic only as baseline; every
     selection gives half the agents a fresh critic, and with 0.95 its early guesses pulled fresh

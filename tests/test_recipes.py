@@ -88,7 +88,8 @@ def test_htse_point_runs_end_to_end_and_resumes(tmp_path):
     }
     assert {p.name for p in (run / "checkpoints").iterdir()} == {"embedding_model.pt", "last.pt"}
     selections = json.loads((run / "selections.json").read_text())
-    assert [s["iteration"] for s in selections] == [2, 4]
+    # the recipe's default leaves the last interval without selection: none after iteration 4 of 5
+    assert [s["iteration"] for s in selections] == [2]
     assert all(len(s["kept"]) == 2 and len(s["mutated"]) == 2 for s in selections)
     summary = json.loads((run / "summary.json").read_text())
     assert set(summary["final"]) >= {"median_return", "success_rate", "routes", "qd_score", "vendi_score"}
@@ -103,7 +104,8 @@ def test_htse_point_runs_end_to_end_and_resumes(tmp_path):
     iterations = [int(line.split(",")[0]) for line in (run / "metrics.csv").read_text().splitlines()[1:]]
     assert iterations == [1, 2, 3, 4, 5, 6, 7]
     assert (run / "data.csv").read_text() == data_rows
-    assert [s["iteration"] for s in json.loads((run / "selections.json").read_text())] == [2, 4, 6]
+    # iteration 4 passed without a selection in the first run (its last interval); 6 is in the new last one
+    assert [s["iteration"] for s in json.loads((run / "selections.json").read_text())] == [2]
 
 
 def test_htse_point_trains_the_last_population_without_selections(tmp_path):

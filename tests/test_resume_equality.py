@@ -28,11 +28,12 @@ class _Killed(RuntimeError):
 
 
 def _tiny(recipe, runs: Path):
-    # 30 steps per iteration against episodes of 200: every checkpoint falls mid-episode
+    # 30 steps per iteration against episodes of 200: every checkpoint falls mid-episode; selections
+    # at 2, 4 and 6, so the run killed at 4 selects again after resuming
     return recipe.Config(
         data_frames=3200, data_envs=16, embedding_steps=10, embedding_hidden=16, num_agents=4, num_keep=2,
-        envs_per_agent=2, steps_per_iteration=30, iterations=6, selection_interval=2, eval_interval=2,
-        checkpoint_interval=2, runs=runs, progress=False,
+        envs_per_agent=2, steps_per_iteration=30, iterations=8, selection_interval=2, final_iterations=0,
+        eval_interval=2, checkpoint_interval=2, runs=runs, progress=False,
     )  # fmt: skip
 
 

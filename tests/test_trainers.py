@@ -27,6 +27,7 @@ from torchrl_htse.trainers import HTSEConfig, PopulationConfig, RecipeRun, confi
         ("window", 0),
         ("final_iterations", -1),
         ("final_iterations", 300),
+        ("final_iterations", 2.5),
     ],
 )
 def test_config_validation_names_the_field(field, value):
@@ -44,6 +45,11 @@ def test_selections_stop_before_the_final_iterations():
     assert [i for i in range(1, 501) if cfg.selects_after(i)] == [50, 100, 150, 200, 250]
     cfg = HTSEConfig(iterations=500, selection_interval=50, final_iterations=199)
     assert [i for i in range(1, 501) if cfg.selects_after(i)][-1] == 300
+    cfg = HTSEConfig(iterations=500, selection_interval=50, final_iterations=None)  # one interval
+    assert [i for i in range(1, 501) if cfg.selects_after(i)][-1] == 400
+    cfg = HTSEConfig(iterations=40, selection_interval=50, final_iterations=None)
+    cfg.validate()  # shorter than an interval: valid, and no selection
+    assert not any(cfg.selects_after(i) for i in range(1, 41))
 
 
 def test_config_round_trips_through_json(tmp_path):

@@ -137,9 +137,9 @@ class HTSEConfig(PopulationConfig):
     """M, iterations between selections (paper: 50 POINT, 100 MAZE)"""
     theta: float = 0.5
     """DPP quality-diversity trade-off in [0, 1) (paper: 0.5)"""
-    final_iterations: int = 0
+    final_iterations: int | None = 0
     """iterations at the end of the run with no selection: the last population trains for return only
-    (0: select every M iterations up to the end, as the paper does)"""
+    (0: select every M iterations up to the end, as the paper does; None: one interval, M)"""
 
     def validate(self) -> None:
         super().validate()
@@ -151,10 +151,13 @@ class HTSEConfig(PopulationConfig):
             raise ValueError(
                 f"embedding_batch must be >= 3 (the contrastive term needs negatives), got {self.embedding_batch}"
             )
-        if not isinstance(self.final_iterations, int) or not 0 <= self.final_iterations < self.iterations:
+        final = self.final_iterations
+        if final is not None and (
+            not isinstance(final, int) or isinstance(final, bool) or not 0 <= final < self.iterations
+        ):
             raise ValueError(
-                f"final_iterations must be an int in [0, iterations - 1] = [0, {self.iterations - 1}], "
-                f"got {self.final_iterations!r}"
+                f"final_iterations must be None or an int in [0, iterations - 1] = [0, {self.iterations - 1}], "
+                f"got {final!r}"
             )
         if not self.num_keep < self.num_agents:
             raise ValueError(
@@ -166,16 +169,19 @@ class HTSEConfig(PopulationConfig):
 
     def selects_after(self, iteration: int) -> bool:
         """Whether a DPP selection follows ``iteration`` (1-based): every M iterations, never in the final
-        ``final_iterations`` nor after the last iteration, so the last population is the one reported.
+        ``final_iterations`` (M if None) nor after the last iteration, so the last population is the one
+        reported.
 
         Examples:
             >>> cfg = HTSEConfig(iterations=300, selection_interval=50, final_iterations=100)
             >>> [i for i in range(1, 301) if cfg.selects_after(i)]
             [50, 100, 150]
+            >>> cfg = HTSEConfig(iterations=300, selection_interval=50, final_iterations=None)
+            >>> [i for i in range(1, 301) if cfg.selects_after(i)]
+            [50, 100, 150, 200]
         """
-        return (
-            iteration % self.selection_interval == 0 and iteration + self.final_iterations < self.iterations
-        )
+        final = self.selection_interval if self.final_iterations is None else self.final_iterations
+        return iteration % self.selection_interval == 0 and iteration + final < self.iterations
 
 
 def config_from_dict(cls: type, values: dict) -> PopulationConfig:
