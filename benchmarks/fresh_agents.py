@@ -31,10 +31,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "recipes"))
 from htse_point import Config  # the recipe's defaults
 
 from torchrl_htse.envs import POINT_ROUTES
-from torchrl_htse.population import MetaController
 from torchrl_htse.trainers import (
     RecipeRun,
     evaluate_population,
+    make_meta_controller,
     make_population,
     seed_everything,
     trajectory_embedding_stage,
@@ -64,16 +64,7 @@ def trial(vae, z_actor, cfg: Config, iterations: int, every: int) -> dict:
     seed_everything(cfg.seed)
     nets = [z_actor.clone_with_fixed_z(torch.zeros(cfg.z_dim)).module[0] for _ in range(cfg.num_agents)]
     population = make_population(cfg, nets)
-    controller = MetaController(
-        z_actor,
-        vae,
-        population.collector,
-        population.ppo,
-        num_keep=cfg.num_keep,
-        interval=cfg.selection_interval,
-        generator=torch.Generator().manual_seed(cfg.seed + 4),
-        exploration_scale=cfg.exploration_scale,
-    )
+    controller = make_meta_controller(cfg, z_actor, vae, population, exploration_scale=cfg.exploration_scale)
     controller.initialize()
     population.collector.update_policy_weights_()
     at_goal: dict[int, int] = {}

@@ -23,11 +23,11 @@ from dataclasses import dataclass
 import torch
 import tyro
 
-from torchrl_htse.population import MetaController
 from torchrl_htse.trainers import (
     HTSEConfig,
     PopulationReport,
     RecipeRun,
+    make_meta_controller,
     make_population,
     seed_everything,
     trajectory_embedding_stage,
@@ -79,19 +79,8 @@ def main(cfg: Config) -> dict:
     population = make_population(
         cfg, [z_actor.clone_with_fixed_z(torch.zeros(cfg.z_dim)).module[0] for _ in range(cfg.num_agents)]
     )
-    controller = MetaController(
-        z_actor,
-        vae,
-        population.collector,
-        population.ppo,
-        num_keep=cfg.num_keep,
-        interval=cfg.selection_interval,
-        theta=cfg.theta,
-        window=cfg.window,
-        eval_seed=cfg.seed + 1,
-        generator=torch.Generator().manual_seed(cfg.seed + 4),
-        exploration_scale=cfg.exploration_scale,
-    )
+    # keeps K by DPP every M iterations (theta, T from cfg) and mutates the rest: new z, fresh critic
+    controller = make_meta_controller(cfg, z_actor, vae, population, exploration_scale=cfg.exploration_scale)
     report = PopulationReport(run, population.collector.eval_env, eval_seed=cfg.seed + 1)
     first = run.restore(resumed, population=population, controller=controller, report=report)
     if resumed is None:

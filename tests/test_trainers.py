@@ -8,7 +8,16 @@ import pytest
 import torch
 
 from torchrl_htse.envs import PointEnv, waypoint_rollout
-from torchrl_htse.trainers import HTSEConfig, PopulationConfig, RecipeRun, config_from_dict, grade_rollout
+from torchrl_htse.modules import TrajectoryVAE, ZConditionedActor
+from torchrl_htse.trainers import (
+    HTSEConfig,
+    PopulationConfig,
+    RecipeRun,
+    config_from_dict,
+    grade_rollout,
+    make_meta_controller,
+    make_population,
+)
 
 
 @pytest.mark.parametrize(
@@ -101,3 +110,22 @@ def test_grade_rollout_of_scripted_agents():
     torch.testing.assert_close(
         evaluation.positions[0, -1], evaluation.positions[0, evaluation.lengths[0] - 1]
     )
+
+
+def test_meta_controller_takes_the_config_settings():
+    cfg = HTSEConfig(
+        num_agents=4, num_keep=2, selection_interval=3, theta=0.3, window=10, envs_per_agent=2,
+        steps_per_iteration=8, seed=7,
+    )  # fmt: skip
+    vae = TrajectoryVAE.from_dims(6, z_dim=cfg.z_dim, hidden_size=8)
+    z_actor = ZConditionedActor(6, 2, z_dim=cfg.z_dim, return_log_prob=True)
+    population = make_population(
+        cfg, [z_actor.clone_with_fixed_z(torch.zeros(cfg.z_dim)).module[0] for _ in range(cfg.num_agents)]
+    )
+    controller = make_meta_controller(cfg, z_actor, vae, population, exploration_scale=0.5)
+    assert (controller.num_keep, controller.interval, controller.theta, controller.window) == (2, 3, 0.3, 10)
+    assert controller.eval_seed == 8 and controller.exploration_scale == 0.5
+    assert controller.ppo is population.ppo and controller.collector is population.collector
+    expected = torch.randn(4, cfg.z_dim, generator=torch.Generator().manual_seed(11))
+    assert torch.equal(controller.sample_z(4), expected), "codes drawn from a generator seeded seed + 4"
+    population.collector.shutdown()

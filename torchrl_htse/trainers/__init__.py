@@ -6,7 +6,8 @@
   (:func:`grade_intersection_rollout`: driving styles, success without collision, collision rate).
 * :class:`RecipeRun`: run directory, CSV/wandb logging, progress bar, atomic checkpoints, resume.
 * :class:`PopulationReport`: evaluation rows, selection records, figures and summary.
-* :func:`collect_trajectory_dataset`, :func:`fit_embedding_model`: HTSE's first two stages.
+* :func:`collect_trajectory_dataset`, :func:`fit_embedding_model`: HTSE's first two stages;
+  :func:`make_meta_controller`: its meta controller from the config.
 * Baselines: :func:`make_policy_nets`, :func:`make_baseline_population` (fresh agents, HTSE's PPO);
   DvD-PPO's :class:`DvDConfig`, :func:`make_dvd_population`, :class:`DvDLambda`; QD-PPO's
   :class:`QDConfig`, :func:`make_qd_population`, :class:`ParetoSelection`.
@@ -32,7 +33,12 @@ from ._factories import (
     make_population,
     make_task_env,
 )
-from ._htse import collect_trajectory_dataset, fit_embedding_model, trajectory_embedding_stage
+from ._htse import (
+    collect_trajectory_dataset,
+    fit_embedding_model,
+    make_meta_controller,
+    trajectory_embedding_stage,
+)
 from ._qd import (
     QD_SELECTION,
     ParetoSelection,
@@ -73,6 +79,7 @@ __all__ = [
     "make_baseline_population",
     "make_critics",
     "make_dvd_population",
+    "make_meta_controller",
     "make_policy_nets",
     "make_population",
     "make_qd_population",

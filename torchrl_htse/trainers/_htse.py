@@ -7,9 +7,10 @@ import torch
 from torchrl_htse.data import NoveltySearchPolicy, TrajectoryDataset
 from torchrl_htse.modules import TrajectoryVAE, ZConditionedActor
 from torchrl_htse.objectives import TrajectoryEmbeddingLoss
+from torchrl_htse.population import MetaController
 
 from ._config import HTSEConfig
-from ._factories import make_task_env
+from ._factories import Population, make_task_env
 from ._run import RecipeRun
 
 
@@ -85,3 +86,32 @@ def trajectory_embedding_stage(cfg: HTSEConfig, run: RecipeRun) -> tuple[Traject
     vae, z_actor = fit_embedding_model(cfg, dataset, run)
     run.save_stage("embedding_model", {"vae": vae, "z_actor": z_actor})
     return vae, z_actor
+
+
+def make_meta_controller(
+    cfg: HTSEConfig,
+    z_actor: ZConditionedActor,
+    vae: TrajectoryVAE,
+    population: Population,
+    *,
+    exploration_scale: float | None = None,
+) -> MetaController:
+    """Stage 3's meta controller over ``population`` with the config's K, M, theta and T (paper Sec. III-B).
+
+    Selections evaluate on seed ``cfg.seed + 1`` (the population's evaluation seed) and new codes are drawn
+    from a generator seeded ``cfg.seed + 4``; ``exploration_scale`` is the initial action noise of every
+    new agent (:meth:`~torchrl_htse.modules.ZConditionedActor.clone_with_fixed_z`).
+    """
+    return MetaController(
+        z_actor,
+        vae,
+        population.collector,
+        population.ppo,
+        num_keep=cfg.num_keep,
+        interval=cfg.selection_interval,
+        theta=cfg.theta,
+        window=cfg.window,
+        eval_seed=cfg.seed + 1,
+        generator=torch.Generator().manual_seed(cfg.seed + 4),
+        exploration_scale=exploration_scale,
+    )
