@@ -1,7 +1,7 @@
 """HTSE against DvD-PPO and QD-PPO on one task, with the same PPO budget (paper Fig. 3 and its table).
 
-Every seed of every method is one subprocess of its recipe (``recipes/htse_<env>.py``,
-``recipes/dvd_ppo.py``, ``recipes/qd_ppo.py``), run one after the other (``--jobs 2``: two at a time), each in its own folder:
+Every seed of every method is one subprocess of its recipe (``recipes/htse_point.py``,
+``recipes/dvd_ppo.py``, ``recipes/qd_ppo.py``, each with ``--env``: any task, ``gym:<id>`` included), run one after the other (``--jobs 2``: two at a time), each in its own folder:
 
     <out-dir>/runs/<method>/seed<s>/<recipe>-<time>/   (the recipe's run directory)
     <out-dir>/runs/<method>/seed<s>/log.txt            (its stdout and stderr)
@@ -29,6 +29,7 @@ its selections) are not training frames and are not counted.
     python benchmarks/compare.py --help
     python benchmarks/compare.py --env point --seeds 5
     python benchmarks/compare.py --env point --seeds 5 --iterations 100
+    python benchmarks/compare.py --env gym:PointMaze_UMaze-v3 --position-key achieved_goal --success-key success
     python benchmarks/compare.py --table-only --out-dir benchmarks/results/compare_point
 """
 
@@ -36,7 +37,6 @@ from __future__ import annotations
 
 import argparse
 import csv
-import importlib.util
 import json
 import math
 import statistics
@@ -57,8 +57,10 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _results import write_results
 
+from torchrl_htse.htse import HTSEConfig
 from torchrl_htse.metrics import signed_log
 from torchrl_htse.plotting import save_figure
+from torchrl_htse.tasks import resolve_task
 
 ROOT = Path(__file__).resolve().parents[1]
 METHODS: tuple[str, ...] = ("HTSE", "DvD-PPO", "QD-PPO")
@@ -88,24 +90,20 @@ BOOTSTRAP_SAMPLES = 2000
 WALL_TIME = "wall_time.json"
 
 
-def recipe_script(method: str, env: str) -> Path:
-    """The recipe that runs ``method`` on ``env``."""
-    if method == "HTSE":
-        return ROOT / "recipes" / f"htse_{env}.py"
-    return ROOT / "recipes" / {"DvD-PPO": "dvd_ppo.py", "QD-PPO": "qd_ppo.py"}[method]
+#: the recipe of each method; every recipe takes ``--env`` and the task's gym options
+RECIPES: dict[str, str] = {"HTSE": "htse_point.py", "DvD-PPO": "dvd_ppo.py", "QD-PPO": "qd_ppo.py"}
+#: the options that say which task ``--env`` is (passed to every recipe as they are)
+TASK_OPTIONS = ("position_key", "success_key", "max_steps", "gym_kwargs")
 
 
-def htse_defaults(env: str) -> dict[str, Any]:
-    """The HTSE recipe's defaults for ``env`` (its ``Config`` dataclass), read without running it."""
-    spec = importlib.util.spec_from_file_location(f"_htse_{env}_recipe", recipe_script("HTSE", env))
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module  # dataclasses look their module up
-    sys.path.insert(0, str(ROOT / "recipes"))  # htse_maze and htse_intersection import htse_point
-    try:
-        spec.loader.exec_module(module)
-    finally:
-        sys.path.remove(str(ROOT / "recipes"))
-    cfg = module.Config()
+def recipe_script(method: str) -> Path:
+    """The recipe that runs ``method``."""
+    return ROOT / "recipes" / RECIPES[method]
+
+
+def htse_defaults(env: str, task_options: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The budget of the HTSE recipe on ``env``: its config with the task's defaults (:meth:`HTSEConfig.for_task`)."""
+    cfg = HTSEConfig.for_task(env, **(task_options or {}))
     return {name: getattr(cfg, name) for name in SHARED + HTSE_ONLY}
 
 
@@ -135,7 +133,14 @@ def find_run(folder: Path) -> Path | None:
     return runs[-1] if runs else None
 
 
-def run_one(method: str, env: str, seed: int, budget: dict[str, Any], out_dir: Path) -> Path:
+def run_one(
+    method: str,
+    env: str,
+    seed: int,
+    budget: dict[str, Any],
+    out_dir: Path,
+    task_options: dict[str, Any] | None = None,
+) -> Path:
     """Run (or resume, or skip) one seed of one method; returns its run directory.
 
     Raises:
@@ -154,11 +159,11 @@ def run_one(method: str, env: str, seed: int, budget: dict[str, Any], out_dir: P
             print(f"{method} seed {seed}: done already ({run.name})")
             return run
     folder.mkdir(parents=True, exist_ok=True)
-    script = recipe_script(method, env)
+    script = recipe_script(method)
     if run is not None:  # interrupted: continue from its last checkpoint with its saved config
         command = [sys.executable, str(script), "--resume", str(relative_to_root(run)), "--no-progress"]
     else:
-        extra = [] if method == "HTSE" else ["--env", env]
+        extra = ["--env", env, *flags({k: v for k, v in (task_options or {}).items() if v is not None})]
         command = [
             sys.executable,
             str(script),
@@ -436,9 +441,11 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(
         description="Run HTSE, DvD-PPO and QD-PPO with the same budget over several seeds and compare them.",
     )
-    parser.add_argument(
-        "--env", default="point", choices=["point", "maze", "intersection"], help="task (default: point)"
-    )
+    parser.add_argument("--env", default="point", help="task: a registered one or gym:<id> (default: point)")
+    parser.add_argument("--position-key", default=None, help="gym:<id> only: see the recipes' --position-key")
+    parser.add_argument("--success-key", default=None, help="gym:<id> only: see the recipes' --success-key")
+    parser.add_argument("--max-steps", type=int, default=None, help="gym:<id> only: episode length")
+    parser.add_argument("--gym-kwargs", default=None, help="gym:<id> only: a JSON object for gymnasium.make")
     parser.add_argument("--seeds", type=int, default=5, help="seeds 0 .. seeds-1 per method (default: 5)")
     parser.add_argument(
         "--out-dir", type=Path, default=None, help="output folder (default: benchmarks/results/compare_<env>)"
@@ -473,9 +480,14 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 
 def main(argv: list[str] | None = None) -> None:
     args = parse_args(argv)
-    out_dir = args.out_dir or ROOT / "benchmarks" / "results" / f"compare_{args.env}"
+    task_options = {k: getattr(args, k) for k in TASK_OPTIONS if getattr(args, k) is not None}
+    try:
+        task = resolve_task(args.env, **task_options)
+    except ValueError as error:
+        raise SystemExit(f"error: {error}") from None
+    out_dir = args.out_dir or ROOT / "benchmarks" / "results" / f"compare_{task.slug}"
     if not args.table_only:
-        defaults = htse_defaults(args.env)
+        defaults = htse_defaults(args.env, task_options)
         chosen = {k: (getattr(args, k) if getattr(args, k) is not None else defaults[k]) for k in defaults}
         shared = {k: chosen[k] for k in SHARED}
         if args.checkpoint_interval is not None:
@@ -484,7 +496,15 @@ def main(argv: list[str] | None = None) -> None:
         tasks = [(method, seed) for seed in range(args.seeds) for method in METHODS if method in args.methods]
         with ThreadPoolExecutor(max_workers=args.jobs) as pool:  # each run is its own process
             futures = [
-                pool.submit(run_one, method, args.env, seed, htse if method == "HTSE" else shared, out_dir)
+                pool.submit(
+                    run_one,
+                    method,
+                    args.env,
+                    seed,
+                    htse if method == "HTSE" else shared,
+                    out_dir,
+                    task_options,
+                )
                 for method, seed in tasks
             ]
             for future in futures:

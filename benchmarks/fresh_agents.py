@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import sys
 import tempfile
 import time
 from pathlib import Path
@@ -27,18 +26,16 @@ from pathlib import Path
 import torch
 from _results import write_results
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "recipes"))
-from htse_point import Config  # the recipe's defaults
-
 from torchrl_htse.envs import POINT_ROUTES
-from torchrl_htse.trainers import (
-    RecipeRun,
-    evaluate_population,
-    make_meta_controller,
-    make_population,
-    seed_everything,
-    trajectory_embedding_stage,
-)
+from torchrl_htse.experiment import RecipeRun, evaluate_population, make_population, seed_everything
+from torchrl_htse.htse import HTSEConfig, make_meta_controller, trajectory_embedding_stage
+from torchrl_htse.tasks import POINT
+
+
+def point_config(**overrides) -> HTSEConfig:
+    """The HTSE recipe's config on POINT (the task's defaults), with ``overrides``."""
+    return HTSEConfig.for_task(POINT, **overrides)
+
 
 RESULTS = Path(__file__).parent / "results" / "fresh_agents.json"
 
@@ -52,19 +49,19 @@ def embedding_model(run_dir: Path | None, seed: int):
         stage = torch.load(path, weights_only=False)
         return stage["vae"], stage["z_actor"]
     with tempfile.TemporaryDirectory() as runs:
-        cfg = Config(seed=seed, runs=Path(runs), progress=False)
+        cfg = point_config(seed=seed, runs=Path(runs), progress=False)
         run = RecipeRun(cfg, "embedding")
         model = trajectory_embedding_stage(cfg, run)
         run.close()
         return model
 
 
-def trial(vae, z_actor, cfg: Config, iterations: int, every: int) -> dict:
+def trial(vae, z_actor, cfg: HTSEConfig, iterations: int, every: int) -> dict:
     """Train N fresh agents for ``iterations`` and grade them every ``every`` iterations."""
     seed_everything(cfg.seed)
     nets = [z_actor.clone_with_fixed_z(torch.zeros(cfg.z_dim)).module[0] for _ in range(cfg.num_agents)]
     population = make_population(cfg, nets)
-    controller = make_meta_controller(cfg, z_actor, vae, population, exploration_scale=cfg.exploration_scale)
+    controller = make_meta_controller(cfg, z_actor, vae, population)
     controller.initialize()
     population.collector.update_policy_weights_()
     at_goal: dict[int, int] = {}
@@ -74,7 +71,7 @@ def trial(vae, z_actor, cfg: Config, iterations: int, every: int) -> dict:
         population.ppo.update(batch)
         population.collector.update_policy_weights_()
         if iteration % every == 0 or iteration == iterations:
-            graded = evaluate_population(population.collector, seed=cfg.seed + 1)
+            graded = evaluate_population(population.collector, POINT, seed=cfg.seed + 1)
             at_goal[iteration] = int(graded.reached_goal.sum())
             if iteration == iterations:
                 for route in graded.route_classes[graded.reached_goal].tolist():
@@ -101,7 +98,7 @@ def main() -> None:
     rows = []
     for gae_lambda in args.gae_lambda:
         for seed in range(args.trials):
-            cfg = dataclasses.replace(Config(), seed=seed, gae_lambda=gae_lambda)
+            cfg = dataclasses.replace(point_config(), seed=seed, gae_lambda=gae_lambda)
             cfg.validate()
             row = {
                 "gae_lambda": gae_lambda,
@@ -111,11 +108,13 @@ def main() -> None:
             rows.append(row)
             print(f"lambda {gae_lambda:<5} seed {seed}: at the goal {row['at_goal']} of {cfg.num_agents}, "
                   f"routes {row['routes_at_goal']}, {row['seconds']:.0f} s", flush=True)  # fmt: skip
-    print(f"\nagents at the goal after {args.iterations} iterations, out of {Config().num_agents} per trial")
+    print(
+        f"\nagents at the goal after {args.iterations} iterations, out of {point_config().num_agents} per trial"
+    )
     for gae_lambda in args.gae_lambda:
         mine = [r for r in rows if r["gae_lambda"] == gae_lambda]
         total = sum(r["at_goal"][args.iterations] for r in mine)
-        print(f"  gae_lambda {gae_lambda:<5} {total:3d} / {len(mine) * Config().num_agents}")
+        print(f"  gae_lambda {gae_lambda:<5} {total:3d} / {len(mine) * point_config().num_agents}")
     write_results(
         args.out,
         "fresh_agents",

@@ -40,8 +40,9 @@ from torchrl.modules import MLP, ProbabilisticActor, TanhNormal, ValueOperator
 from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
 
-from torchrl_htse.collectors import PopulationCollector, PopulationModule, make_population_actor
+from torchrl_htse.collectors import PopulationCollector
 from torchrl_htse.envs import PointEnv
+from torchrl_htse.modules import PopulationModule, make_population_actor
 from torchrl_htse.population import PopulationPPO
 
 RESULTS = Path(__file__).parent / "results" / "population_throughput.json"

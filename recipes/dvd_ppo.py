@@ -11,11 +11,11 @@
 
     python recipes/dvd_ppo.py --help
     python recipes/dvd_ppo.py --env maze --iterations 100
-    python recipes/dvd_ppo.py --env intersection --steps-per-iteration 160  # HTSE's setting there
+    python recipes/dvd_ppo.py --env intersection
     python recipes/dvd_ppo.py --adaptive-lambda
     python recipes/dvd_ppo.py --resume runs/dvd_ppo_point-<time>
 
-``--env`` is point, maze or intersection (graded by driving style there, as HTSE is).
+``--env`` is any task (point, maze, intersection, a registered one or ``gym:<id>``), graded as HTSE is.
 
 Writes ``runs/dvd_ppo_<env>-<time>/``: config.json, metrics.csv (per iteration, with
 ``train/dvd_lambda``, ``train/log_det``, ``train/kernel_mean``), eval.csv (per evaluation),
@@ -27,17 +27,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import torch
-import tyro
 
-from torchrl_htse.trainers import (
-    DVD_SELECTION,
-    DvDConfig,
-    DvDLambda,
-    PopulationReport,
-    RecipeRun,
-    make_dvd_population,
-    seed_everything,
-)
+from torchrl_htse.baselines.dvd import DVD_SELECTION, DvDConfig, DvDLambda, make_dvd_population
+from torchrl_htse.experiment import PopulationReport, RecipeRun, parse_config, seed_everything
 
 
 @dataclass
@@ -46,7 +38,7 @@ class Config(DvDConfig):
 
 
 def main(cfg: Config) -> dict:
-    run = RecipeRun(cfg, f"dvd_ppo_{cfg.env}")
+    run = RecipeRun(cfg, "dvd_ppo")
     cfg = run.cfg  # the saved config when resuming
     seed_everything(cfg.seed)
     torch.set_num_threads(1)  # physics threads and small vmapped networks: one torch thread is fastest
@@ -55,7 +47,7 @@ def main(cfg: Config) -> dict:
     # 1. N fresh agents; their PPO update carries DvD's term -lambda log det(K)
     population, dvd = make_dvd_population(cfg)
     schedule = DvDLambda(cfg, eval_seed=cfg.seed + 1)  # lambda fixed, or DvD's bandit
-    report = PopulationReport(run, population.collector.eval_env, eval_seed=cfg.seed + 1)
+    report = PopulationReport(run, cfg.task, eval_seed=cfg.seed + 1)
     first = run.restore(resumed, population=population, schedule=schedule, report=report)
 
     # 2-3. train all agents jointly with this iteration's lambda; the bandit learns from the best return
@@ -81,4 +73,4 @@ def main(cfg: Config) -> dict:
 
 
 if __name__ == "__main__":
-    main(tyro.cli(Config))
+    main(parse_config(Config))

@@ -19,8 +19,8 @@ import tyro
 from tqdm import tqdm
 
 from torchrl_htse.envs import MAZE_LAYOUT, POINT_LAYOUT, MazeEnv, PointEnv, waypoint_rollout
+from torchrl_htse.experiment import RunDirectory
 from torchrl_htse.plotting import plot_trajectories, save_figure
-from torchrl_htse.rundir import RunDirectory
 
 
 @dataclass

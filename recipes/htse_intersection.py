@@ -12,7 +12,8 @@ settings for this task (T = 30 steps of 0.3 s per embedding window, M = 50):
 Agents are graded by driving style (rush ahead of the crossing car, wait and let it pass, cruise
 behind it, collision, stall), success (goal reached without collision) and collision rate.
 libsumo runs one simulation per process: the population's collection holds this process's one, and
-the evaluation environment runs in a worker process (see :func:`torchrl_htse.trainers.make_task_env`).
+the evaluation environment runs in a worker process (the task says so:
+``torchrl_htse.tasks.INTERSECTION.one_simulation_per_process``); its settings live in its task.
 
     python recipes/htse_intersection.py --help
     python recipes/htse_intersection.py --iterations 100
@@ -29,45 +30,19 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import tyro
-from htse_point import Config as PointConfig
 from htse_point import main
+
+from torchrl_htse.experiment import parse_config
+from torchrl_htse.htse import HTSEConfig
 
 
 @dataclass
-class Config(PointConfig):
-    """HTSE on the intersection with the paper's settings (N = 10, K = 5, M = 50, T = 30, d = 8)."""
+class Config(HTSEConfig):
+    """HTSE with the intersection as the default task (N = 10, K = 5, M = 50, T = 30, d = 8)."""
 
     env: str = "intersection"
-    """task (the intersection; see htse_point.py for point and maze)"""
-    window: int = 30
-    """T, steps of a trajectory window of the embedding model (paper: 30 on HIWAY; 9 s here)"""
-    selection_interval: int = 50
-    """M, iterations between selections (paper: 50)"""
-    steps_per_iteration: int = 160
-    """environment steps per environment per PPO iteration (two 80-step episodes)"""
-    data_frames: int = 160_000
-    """frames the data policy collects into the trajectory dataset"""
-    iterations: int = 300
-    """PPO iterations of the population"""
-    eval_interval: int = 10
-    """iterations between deterministic evaluations of all agents"""
-    checkpoint_interval: int = 10
-    """iterations between checkpoints"""
-    exploration_scale: float = 0.3
-    """initial action-noise scale (pre-tanh) of every new agent (behaviour cloning fits the mean only)"""
-    gae_lambda: float = 0.95
-    """GAE lambda (the setting the intersection's results were measured with; POINT uses 1.0)"""
-    final_iterations: int | None = 0
-    """iterations at the end with no selection (0, as the intersection's results were measured)"""
-
-    def validate(self) -> None:
-        super().validate()
-        if self.env != "intersection":
-            raise ValueError(
-                f"env must be 'intersection' here (htse_point.py runs point and maze), got {self.env!r}"
-            )
+    """task (default intersection; any task of htse_point.py)"""
 
 
 if __name__ == "__main__":
-    main(tyro.cli(Config))
+    main(parse_config(Config))

@@ -11,10 +11,10 @@
 
     python recipes/qd_ppo.py --help
     python recipes/qd_ppo.py --env maze --iterations 100
-    python recipes/qd_ppo.py --env intersection --steps-per-iteration 160  # HTSE's setting there
+    python recipes/qd_ppo.py --env intersection
     python recipes/qd_ppo.py --resume runs/qd_ppo_point-<time>
 
-``--env`` is point, maze or intersection (graded by driving style there, as HTSE is).
+``--env`` is any task (point, maze, intersection, a registered one or ``gym:<id>``), graded as HTSE is.
 
 Writes ``runs/qd_ppo_<env>-<time>/``: config.json, metrics.csv (per iteration, with the novelty
 reward's ``train/novelty_mean`` and ``train/archive_size``), eval.csv (per evaluation),
@@ -27,17 +27,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import torch
-import tyro
 
-from torchrl_htse.trainers import (
-    QD_SELECTION,
-    ParetoSelection,
-    PopulationReport,
-    QDConfig,
-    RecipeRun,
-    make_qd_population,
-    seed_everything,
-)
+from torchrl_htse.baselines.qd import QD_SELECTION, ParetoSelection, QDConfig, make_qd_population
+from torchrl_htse.experiment import PopulationReport, RecipeRun, parse_config, seed_everything
 
 
 @dataclass
@@ -46,7 +38,7 @@ class Config(QDConfig):
 
 
 def main(cfg: Config) -> dict:
-    run = RecipeRun(cfg, f"qd_ppo_{cfg.env}")
+    run = RecipeRun(cfg, "qd_ppo")
     cfg = run.cfg  # the saved config when resuming
     seed_everything(cfg.seed)
     torch.set_num_threads(1)  # physics threads and small vmapped networks: one torch thread is fastest
@@ -55,7 +47,7 @@ def main(cfg: Config) -> dict:
     # 1. N fresh agents on two shared critics: quality (task reward) and diversity (novelty reward)
     population = make_qd_population(cfg)
     selection = ParetoSelection(cfg, population)  # outcome archive and pool of every agent seen
-    report = PopulationReport(run, population.collector.eval_env, eval_seed=cfg.seed + 1)
+    report = PopulationReport(run, cfg.task, eval_seed=cfg.seed + 1)
     first = run.restore(resumed, population=population, selection=selection, report=report)
 
     for iteration, batch in run.iterations(population.collector, first):
@@ -67,9 +59,7 @@ def main(cfg: Config) -> dict:
         # 3. Pareto selection over all agents seen on (return, novelty); new halves
         before = report.snapshot(iteration, population.collector)
         event = selection.select(iteration, before)
-        report.record_selection(
-            iteration, event.kept, event.mutated, [e.to_dict() for e in selection.events], **event.scalars
-        )
+        report.record_selection(event, selection.events, before)
         report.evaluate(iteration, population.collector)
         run.checkpoint(iteration, population=population, selection=selection, report=report)
 
@@ -80,4 +70,4 @@ def main(cfg: Config) -> dict:
 
 
 if __name__ == "__main__":
-    main(tyro.cli(Config))
+    main(parse_config(Config))

@@ -9,22 +9,16 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from torchrl_htse.trainers import (
-    DvDConfig,
-    DvDLambda,
-    ParetoSelection,
+from torchrl_htse.baselines.dvd import DvDConfig, DvDLambda, make_dvd_population
+from torchrl_htse.baselines.qd import ParetoSelection, QDConfig, draw_halves, make_qd_population
+from torchrl_htse.experiment import (
     PopulationConfig,
-    QDConfig,
     RecipeRun,
     config_from_dict,
-    draw_halves,
-    make_baseline_population,
-    make_dvd_population,
     make_policy_nets,
     make_population,
-    make_qd_population,
-    task_dims,
 )
+from torchrl_htse.tasks import get_task
 
 SMALL = {
     "num_agents": 4,
@@ -54,16 +48,18 @@ def test_policy_nets_are_fresh_and_fit_the_task():
     first = next(iter(nets[0].parameters()))
     second = next(iter(nets[1].parameters()))
     assert not torch.equal(first, second), "each agent draws its own weights"
-    out = nets[2](TensorDict(observation=torch.zeros(7, task_dims("maze")[0]), batch_size=[7]))
+    out = nets[2](
+        TensorDict(observation=torch.zeros(7, get_task("maze").dims()["observation"]), batch_size=[7])
+    )
     assert out["loc"].shape == (7, 2) and (out["scale"] > 0).all()
     with pytest.raises(ValueError, match="num_cells"):
         make_policy_nets(PopulationConfig(), num_cells=(64, 0))
 
 
-def test_baseline_population_keeps_htse_ppo_settings():
+def test_fresh_population_keeps_htse_ppo_settings():
     cfg = PopulationConfig(**SMALL, lr=1e-3, gamma=0.9, gae_lambda=0.8)
     reference = make_population(cfg, make_policy_nets(cfg))
-    population = make_baseline_population(cfg)
+    population = make_population(cfg)  # fresh agents, as the baselines start
     for ppo in (reference.ppo, population.ppo):
         assert (ppo.minibatch_size, ppo.num_epochs) == (cfg.minibatch_size, cfg.ppo_epochs)
         assert ppo.optimizer.param_groups[0]["lr"] == cfg.lr

@@ -8,20 +8,18 @@ from torch import nn
 from torchrl.envs import RewardSum, TransformedEnv
 from torchrl.modules import ValueOperator
 
-from torchrl_htse.collectors import PopulationCollector, PopulationModule, make_population_actor
-from torchrl_htse.envs import PointEnv
-from torchrl_htse.objectives import DvDLoss
-from torchrl_htse.population import (
+from torchrl_htse.baselines.dvd import DvDBandit, DvDLoss
+from torchrl_htse.baselines.qd import (
     AgentPool,
-    DvDBandit,
     OutcomeArchive,
-    PopulationPPO,
-    SharedCritic,
     outcome_novelty_reward,
     replacement_slots,
     rollout_outcomes,
-    rollout_returns,
 )
+from torchrl_htse.collectors import PopulationCollector
+from torchrl_htse.envs import PointEnv
+from torchrl_htse.modules import PopulationModule, make_population_actor
+from torchrl_htse.population import PopulationPPO, SharedCritic, rollout_returns
 
 N, E, T = 4, 4, 100  # POINT episodes last 200 steps: outcomes from the second batch on
 

@@ -20,13 +20,9 @@ from torchrl.modules import ProbabilisticActor, TanhNormal
 from torchrl.testing.mocking_classes import ContinuousActionVecMockEnv
 
 from torchrl_htse._keys import AGENT
-from torchrl_htse.collectors import (
-    PopulationCollector,
-    PopulationModule,
-    as_population_env,
-    make_population_actor,
-)
+from torchrl_htse.collectors import PopulationCollector, as_population_env
 from torchrl_htse.envs import PointEnv
+from torchrl_htse.modules import PopulationModule, make_population_actor
 
 N, E = 3, 4
 
@@ -44,6 +40,13 @@ def make_point_env(num_envs=(N, E), seed: int = 0) -> PointEnv:
 
 def make_pendulum() -> GymEnv:
     return GymEnv("Pendulum-v1")
+
+
+def make_short_pendulum(max_steps: int):
+    """Pendulum cut at ``max_steps``: envs with different limits reset at different steps (partial resets)."""
+    from torchrl.envs import StepCounter, TransformedEnv
+
+    return TransformedEnv(GymEnv("Pendulum-v1"), StepCounter(max_steps))
 
 
 def make_actor(num_agents: int = N, seed: int = 0):
@@ -346,6 +349,25 @@ def test_flat_env_batch_is_laid_out_agent_major():
     assert flat.batch_size == shaped.batch_size == (N, E, 6)
     torch.testing.assert_close(flat["next", "observation"], shaped["next", "observation"])
     assert as_population_env(PointEnv((N, E)), N).batch_size == (N, E)
+
+
+@pytest.mark.parametrize("batched", ["serial", "parallel"])
+def test_flat_batched_env_lays_out_through_many_partial_resets(batched):
+    """A flat [N * E] SerialEnv / ParallelEnv reshaped to [N, E] survives auto-resets of some of its envs."""
+    limits = [2, 3, 4, 5]  # env k ends its episodes every limits[k] steps
+    factories = [functools.partial(make_short_pendulum, m) for m in limits]
+    env = (
+        SerialEnv(4, factories) if batched == "serial" else ParallelEnv(4, factories, mp_start_method="spawn")
+    )
+    actor = make_population_actor([make_net(3, 1) for _ in range(2)], make_pendulum().action_spec_unbatched)
+    collector = PopulationCollector(env, actor, frames_per_batch=4 * 6, total_frames=4 * 6 * 3)
+    batches = list(collector)
+    collector.shutdown()
+    assert [b.batch_size for b in batches] == [torch.Size([2, 2, 6])] * 3
+    steps = torch.cat([b["step_count"].squeeze(-1) for b in batches], -1).reshape(4, -1)  # [N * E, T]
+    for k, limit in enumerate(limits):
+        expected = torch.arange(steps.shape[-1]) % limit  # 18 steps: several episodes of each env
+        assert steps[k].tolist() == expected.tolist(), f"env {k} (episodes of {limit} steps)"
 
 
 # --- other environments -------------------------------------------------------------------------

@@ -320,9 +320,9 @@ def test_embedding_model_on_scripted_point_routes():
     """Fit on windows of scripted POINT routes; embeddings separate the routes, clones drive them (~30 s)."""
     from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-    from torchrl_htse.collectors import make_population_actor
     from torchrl_htse.data._windows import window_starts
     from torchrl_htse.envs import point_route_class
+    from torchrl_htse.modules import make_population_actor
 
     def windows_and_labels(rollout, route):
         rows, starts = window_starts(rollout["next", "done"].squeeze(-1), 30, 10)

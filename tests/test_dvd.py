@@ -13,11 +13,10 @@ from tensordict.nn import NormalParamExtractor, TensorDictModule
 from torch import nn
 from torchrl.modules import ValueOperator
 
-from torchrl_htse.collectors import PopulationModule, make_population_actor
+from torchrl_htse.baselines.dvd import DvDBandit, DvDLoss, dvd_kernel, dvd_log_det
 from torchrl_htse.envs import PointEnv
-from torchrl_htse.modules import LOC_BOUND
-from torchrl_htse.objectives import DvDLoss, dvd_kernel, dvd_log_det
-from torchrl_htse.population import DvDBandit, PopulationPPO
+from torchrl_htse.modules import LOC_BOUND, PopulationModule, make_population_actor
+from torchrl_htse.population import PopulationPPO
 
 N, E, T = 3, 4, 32
 

@@ -1,4 +1,4 @@
-"""The trainers on the intersection task: task env (in a worker process too), grading, report figures.
+"""The intersection as a Task: its env (in a worker process too), grading, report figures.
 
 SUMO is started only where a test needs it, and closed; the autouse fixture checks that no simulation
 is left running in this process.
@@ -15,17 +15,16 @@ import torch
 from tensordict import TensorDict
 
 from torchrl_htse.envs import INTERSECTION_STYLES, CrossingTraffic, IntersectionEnv, scripted_rollout
-from torchrl_htse.trainers import (
-    ARENA_METRICS,
-    INTERSECTION_TASK,
-    TASKS,
-    HTSEConfig,
-    PopulationReport,
-    RecipeRun,
-    grade_intersection_rollout,
-    grade_rollout,
-    make_task_env,
-)
+from torchrl_htse.experiment import PopulationReport, RecipeRun, grade_rollout
+from torchrl_htse.htse import HTSEConfig
+from torchrl_htse.tasks import INTERSECTION, INTERSECTION_SETTINGS, get_task, list_tasks
+
+ARENA_METRICS = ("coverage", "qd_score", "normalized_qd_score")
+
+
+def grade(rollout: TensorDict):
+    return grade_rollout(rollout, INTERSECTION)
+
 
 LATE = CrossingTraffic(cars=2, first_arrival=(6.5, 9.0))  # always safe to rush ahead of it
 #: two cars in the junction just when a blind rush gets there (as many cars as LATE, so rollouts stack)
@@ -55,24 +54,28 @@ def cat_evaluations(*tds: TensorDict) -> TensorDict:
 
 
 def scripted(driver: str, traffic: CrossingTraffic, n: int = 3, seed: int = 0) -> TensorDict:
-    with IntersectionEnv(n, traffic=traffic, seed=seed, frame_skip=INTERSECTION_TASK["frame_skip"]) as env:
+    with IntersectionEnv(
+        n, traffic=traffic, seed=seed, frame_skip=INTERSECTION_SETTINGS["frame_skip"]
+    ) as env:
         return as_evaluation(scripted_rollout(env, driver))
 
 
-def test_config_knows_the_intersection_and_keeps_window_50():
-    assert "intersection" in TASKS
+def test_config_knows_the_intersection_and_its_task_sets_window_30():
+    assert "intersection" in list_tasks() and get_task("intersection") is INTERSECTION
     cfg = HTSEConfig(env="intersection")
     cfg.validate()
-    assert cfg.window == 50, "the default stays POINT/MAZE's; the intersection recipe sets 30"
+    assert cfg.window == 50, "the config's own default stays POINT/MAZE's"
+    assert HTSEConfig.for_task("intersection").window == 30, "the task's defaults set the paper's T = 30"
 
 
-def test_make_task_env_intersection_in_process_and_in_a_worker_give_the_same_episodes():
-    env = make_task_env("intersection", (2, 1), seed=3)
+def test_intersection_task_env_in_process_and_in_a_worker_give_the_same_episodes():
+    env = INTERSECTION.build((2, 1), seed=3)
     assert isinstance(env, IntersectionEnv) and env.dt == pytest.approx(0.3) and env.max_steps == 80
+    assert INTERSECTION.max_steps == 80 and INTERSECTION.one_simulation_per_process
     assert not env.started, "SUMO starts at the first reset, not when the env is built"
-    worker = make_task_env("intersection", (2, 1), seed=3, in_worker=True)
+    worker = INTERSECTION.build((2, 1), seed=3, in_worker=True)
     try:
-        assert worker.batch_size == torch.Size([2, 1]) and worker.max_steps == 80
+        assert worker.batch_size == torch.Size([2, 1])
         there = worker.rollout(10, lambda td: td.set("action", torch.ones(2, 1, 1)))
         assert not libsumo.isLoaded(), "the worker's simulation is not this process's"
         here = env.rollout(10, lambda td: td.set("action", torch.ones(2, 1, 1)))  # so this one can start here
@@ -81,8 +84,8 @@ def test_make_task_env_intersection_in_process_and_in_a_worker_give_the_same_epi
     finally:
         env.close()
         worker.close()
-    with pytest.raises(ValueError, match="task"):
-        make_task_env("highway", 2)
+    with pytest.raises(ValueError, match="registered task"):
+        get_task("highway")
 
 
 def test_worker_env_plays_one_episode_per_copy_when_copies_end_at_different_times():
@@ -91,8 +94,8 @@ def test_worker_env_plays_one_episode_per_copy_when_copies_end_at_different_time
     def policy(td):  # copy 0 rushes (ends early), copy 1 stands still until truncation
         return td.set("action", torch.tensor([[[1.0]], [[-1.0]]]))
 
-    env = make_task_env("intersection", (2, 1), seed=0)
-    worker = make_task_env("intersection", (2, 1), seed=0, in_worker=True)
+    env = INTERSECTION.build((2, 1), seed=0)
+    worker = INTERSECTION.build((2, 1), seed=0, in_worker=True)
     try:
         there = worker.rollout(80, policy, break_when_all_done=True, auto_reset=True)
         here = env.rollout(80, policy, break_when_all_done=True, auto_reset=True)
@@ -109,7 +112,7 @@ def test_worker_env_plays_one_episode_per_copy_when_copies_end_at_different_time
 
 
 def test_rush_ahead_of_late_traffic_succeeds():
-    ev = grade_intersection_rollout(scripted("rush", LATE))
+    ev = grade(scripted("rush", LATE))
     assert [ev.route_names[c] for c in ev.route_classes.tolist()] == ["rush"] * 3
     assert ev.reached_goal.all() and ev.task == "intersection"
     m = ev.metrics
@@ -122,7 +125,7 @@ def test_rush_ahead_of_late_traffic_succeeds():
 def test_blind_rush_into_dense_traffic_is_a_collision_not_a_success():
     td = scripted("rush", CrossingTraffic.dense())
     assert td["next", "terminated"].any(), "a collision terminates the episode"
-    ev = grade_rollout(td, env=None)  # the intersection is recognised from its rollout
+    ev = grade(td)
     assert ev.route_classes.tolist() == [INTERSECTION_STYLES.index("collision")] * 3
     assert not ev.reached_goal.any()
     assert ev.metrics["collision_rate"] == 1.0 and ev.metrics["success_rate"] == 0.0
@@ -131,24 +134,25 @@ def test_blind_rush_into_dense_traffic_is_a_collision_not_a_success():
 
 def test_waiting_is_graded_wait_and_differs_from_rushing_in_time():
     wait = scripted("wait", CrossingTraffic(cars=2, first_arrival=(5.0, 9.0)))
-    ev = grade_intersection_rollout(wait)
+    ev = grade(wait)
     assert ev.metrics["style_wait"] == 3 and ev.metrics["success_rate"] == 1.0
     # one rusher and one waiter: the same path, at different times, count as two trajectories
-    mixed = grade_intersection_rollout(cat_evaluations(scripted("rush", LATE, n=1), wait[:1]))
+    mixed = grade(cat_evaluations(scripted("rush", LATE, n=1), wait[:1]))
     assert mixed.metrics["routes"] == 2 and mixed.metrics["vendi_score"] > 1.2
 
 
-def test_grade_rollout_refuses_what_it_cannot_grade():
+def test_grade_rollout_refuses_what_is_not_a_task():
     td = TensorDict({("next", "position"): torch.zeros(2, 1, 3, 2)}, [2, 1, 3])
-    with pytest.raises(ValueError, match="env"):
-        grade_rollout(td, env=None)
+    with pytest.raises(ValueError, match="task must be a Task"):
+        grade_rollout(td, "intersection")
 
 
 def test_report_draws_the_intersection_figures(tmp_path):
     rollout = cat_evaluations(scripted("rush", LATE, n=2), scripted("rush", ON_TIME, n=2))
     collector = SimpleNamespace(evaluate=lambda seed: rollout, eval_env=None)
-    run = RecipeRun(HTSEConfig(env="intersection", runs=tmp_path, progress=False), "htse_intersection")
-    report = PopulationReport(run, None, eval_seed=1)
+    run = RecipeRun(HTSEConfig(env="intersection", runs=tmp_path, progress=False), "htse")
+    assert run.path.name.startswith("htse_intersection-")
+    report = PopulationReport(run, INTERSECTION, eval_seed=1)
     report.evaluate(10, collector, force=True)
     summary = report.finish(collector)
     figures = {p.name for p in (run.path / "figures").iterdir()}

@@ -5,11 +5,12 @@ from __future__ import annotations
 import pytest
 import torch
 
-from torchrl_htse.collectors import PopulationCollector, make_population_actor
+from torchrl_htse.collectors import PopulationCollector
 from torchrl_htse.envs import PointEnv
-from torchrl_htse.modules import TrajectoryVAE, ZConditionedActor
-from torchrl_htse.population import MetaController, PopulationPPO, evaluation_states, trajectory_embedding
-from torchrl_htse.trainers import make_critics
+from torchrl_htse.experiment import make_critics
+from torchrl_htse.htse import MetaController, evaluation_states, trajectory_embedding
+from torchrl_htse.modules import TrajectoryVAE, ZConditionedActor, make_population_actor
+from torchrl_htse.population import PopulationPPO
 
 N, E = 4, 2
 

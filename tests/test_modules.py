@@ -400,7 +400,7 @@ def test_fixed_z_clones_stack_and_run_in_one_vmapped_call():
 
 
 def test_fixed_z_clones_drive_a_population_actor():
-    from torchrl_htse.collectors import make_population_actor
+    from torchrl_htse.modules import make_population_actor
 
     actor = ZConditionedActor(OBS_DIM, 2, return_log_prob=True)
     zs = torch.randn(3, Z_DIM)

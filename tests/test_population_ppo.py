@@ -16,9 +16,9 @@ from torchrl.modules import ProbabilisticActor, TanhNormal, ValueOperator
 from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
 
-from torchrl_htse.collectors import PopulationCollector, PopulationModule, make_population_actor
+from torchrl_htse.collectors import PopulationCollector
 from torchrl_htse.envs import POINT_LAYOUT, NavigationEnv, PointEnv
-from torchrl_htse.modules import tanh_normal_kwargs
+from torchrl_htse.modules import PopulationModule, make_population_actor, tanh_normal_kwargs
 from torchrl_htse.population import (
     PopulationAdam,
     PopulationPPO,

@@ -14,13 +14,9 @@ from tensordict.nn import NormalParamExtractor, TensorDictModule
 from torch import nn
 from torchrl.modules import ValueOperator
 
-from torchrl_htse.collectors import PopulationModule, make_population_actor
-from torchrl_htse.envs import PointEnv
-from torchrl_htse.population import (
+from torchrl_htse.baselines.qd import (
     AgentPool,
     OutcomeArchive,
-    PopulationPPO,
-    SharedCritic,
     crowding_distance,
     episode_outcomes,
     knn_novelty,
@@ -29,6 +25,9 @@ from torchrl_htse.population import (
     pareto_order,
     replacement_slots,
 )
+from torchrl_htse.envs import PointEnv
+from torchrl_htse.modules import PopulationModule, make_population_actor
+from torchrl_htse.population import PopulationPPO, SharedCritic
 
 N, E, T = 4, 4, 32
 

@@ -231,9 +231,56 @@ def test_htse_intersection_runs_end_to_end_and_resumes(tmp_path):
     assert [s["iteration"] for s in json.loads((run / "selections.json").read_text())] == [2, 4]
 
 
-def test_htse_intersection_refuses_another_task(tmp_path):
-    result = run_recipe("htse_intersection.py", "--env", "point", "--runs", str(tmp_path))
-    assert result.returncode != 0 and "env" in result.stderr
+def test_recipes_refuse_an_unknown_task_at_once_and_write_nothing(tmp_path):
+    for script in ("htse_intersection.py", "dvd_ppo.py"):
+        result = run_recipe(script, "--env", "moon", "--runs", str(tmp_path))
+        assert result.returncode != 0 and "env must be a registered task" in result.stderr, result.stderr
+    result = run_recipe("qd_ppo.py", "--env", "gym:PointMaze_UMaze-v3", "--runs", str(tmp_path))
+    assert result.returncode != 0 and "position_key" in result.stderr, result.stderr
+    assert not tmp_path.exists() or not any(tmp_path.iterdir()), "no run directory for a rejected config"
+
+
+#: a gymnasium-robotics maze that nobody here wrote, as a user brings it
+POINT_MAZE = [
+    "--env", "gym:PointMaze_UMaze-v3", "--position-key", "achieved_goal", "--success-key", "success",
+    "--gym-kwargs", '{"continuing_task": false, "reward_type": "dense"}', "--max-steps", "100",
+]  # fmt: skip
+
+
+def assert_finite_summary(run: Path) -> dict:
+    summary = json.loads((run / "summary.json").read_text())
+    values = [v for v in summary["final"].values() if isinstance(v, float | int)]
+    assert values and all(v == v and abs(v) != float("inf") for v in values), summary["final"]
+    assert summary["task"] == "gym:PointMaze_UMaze-v3"
+    return summary
+
+
+def test_htse_runs_on_a_gymnasium_maze(tmp_path):
+    tiny = [*TINY_HTSE, "--data-frames", "2000", "--data-envs", "4", "--steps-per-iteration", "50"]
+    args = [*POINT_MAZE, *tiny, "--iterations", "4", "--final-iterations", "0", "--selection-interval", "2"]
+    result = run_recipe("htse_point.py", *args, "--runs", str(tmp_path))
+    assert result.returncode == 0, result.stderr[-3000:]
+    (run,) = tmp_path.iterdir()
+    assert run.name.startswith("htse_gym-PointMaze_UMaze-v3-")
+    summary = assert_finite_summary(run)
+    assert {"success_rate", "coverage", "qd_score", "vendi_score"} <= set(summary["final"])
+    assert "routes" not in summary["final"], "the maze brings no route classes"
+    assert [s["iteration"] for s in json.loads((run / "selections.json").read_text())] == [2]
+    assert {"best_trajectories.png", "reward_curves.png", "selection_snapshots.png"} <= {
+        p.name for p in (run / "figures").iterdir()
+    }
+
+
+@pytest.mark.parametrize("script", ["dvd_ppo.py", "qd_ppo.py"])
+def test_baselines_run_on_a_gymnasium_maze(tmp_path, script):
+    args = [*POINT_MAZE, *TINY_BASELINE, "--steps-per-iteration", "50", "--iterations", "2"]
+    result = run_recipe(script, *args, "--runs", str(tmp_path))
+    assert result.returncode == 0, result.stderr[-3000:]
+    (run,) = tmp_path.iterdir()
+    summary = assert_finite_summary(run)
+    assert "success_rate" in summary["final"]
+    if script == "qd_ppo.py":
+        assert [s["iteration"] for s in json.loads((run / "selections.json").read_text())] == [1, 2]
 
 
 TINY_BASELINE_INTERSECTION = [

@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from torchrl_htse.trainers import RecipeRun
+from torchrl_htse.experiment import RecipeRun
 
 ROOT = Path(__file__).resolve().parents[1]
 

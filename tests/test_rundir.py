@@ -9,8 +9,8 @@ import pytest
 import torch
 
 from torchrl_htse.envs import MAZE_LAYOUT
+from torchrl_htse.experiment import RunDirectory, atomic_write_bytes
 from torchrl_htse.plotting import plot_trajectories, save_figure
-from torchrl_htse.rundir import RunDirectory, atomic_write_bytes
 
 
 @dataclass
@@ -57,7 +57,7 @@ def test_atomic_write_keeps_old_file_when_writing_fails(tmp_path, monkeypatch):
     def broken_replace(src, dst):
         raise OSError("disk full")
 
-    monkeypatch.setattr("torchrl_htse.rundir.os.replace", broken_replace)
+    monkeypatch.setattr("torchrl_htse.experiment._rundir.os.replace", broken_replace)
     with pytest.raises(OSError):
         atomic_write_bytes(path, b"new")
     assert path.read_bytes() == b"old"

@@ -1,4 +1,4 @@
-"""Tests of the recipe support: configs, evaluation grading, run directories with resume."""
+"""Tests of the experiment plumbing: configs and task defaults, evaluation grading, run directories with resume."""
 
 from __future__ import annotations
 
@@ -8,16 +8,16 @@ import pytest
 import torch
 
 from torchrl_htse.envs import PointEnv, waypoint_rollout
-from torchrl_htse.modules import TrajectoryVAE, ZConditionedActor
-from torchrl_htse.trainers import (
-    HTSEConfig,
+from torchrl_htse.experiment import (
     PopulationConfig,
     RecipeRun,
     config_from_dict,
     grade_rollout,
-    make_meta_controller,
     make_population,
 )
+from torchrl_htse.htse import HTSEConfig, make_meta_controller
+from torchrl_htse.modules import TrajectoryVAE, ZConditionedActor
+from torchrl_htse.tasks import POINT
 
 
 @pytest.mark.parametrize(
@@ -37,6 +37,11 @@ from torchrl_htse.trainers import (
         ("final_iterations", -1),
         ("final_iterations", 300),
         ("final_iterations", 2.5),
+        ("lr", float("inf")),
+        ("exploration_scale", 0.0),
+        ("window", 200),  # POINT's episodes are 200 steps
+        ("max_steps", 10),  # a gym:<id> option on a registered task
+        ("gym_kwargs", '{"a": 1}'),
     ],
 )
 def test_config_validation_names_the_field(field, value):
@@ -101,7 +106,7 @@ def test_grade_rollout_of_scripted_agents():
     mask = ~(done.cumsum(-1) - done.int()).bool()
     td.set(("collector", "mask"), mask)
     assert isinstance(td, TensorDict | type(td))
-    evaluation = grade_rollout(td, env)
+    evaluation = grade_rollout(td, POINT)
     assert evaluation.reached_goal.tolist() == [True, False]
     assert evaluation.route_classes.tolist() == [1, 0]
     assert evaluation.metrics["success_rate"] == 0.5
@@ -115,17 +120,35 @@ def test_grade_rollout_of_scripted_agents():
 def test_meta_controller_takes_the_config_settings():
     cfg = HTSEConfig(
         num_agents=4, num_keep=2, selection_interval=3, theta=0.3, window=10, envs_per_agent=2,
-        steps_per_iteration=8, seed=7,
+        steps_per_iteration=8, seed=7, exploration_scale=0.5,
     )  # fmt: skip
     vae = TrajectoryVAE.from_dims(6, z_dim=cfg.z_dim, hidden_size=8)
     z_actor = ZConditionedActor(6, 2, z_dim=cfg.z_dim, return_log_prob=True)
     population = make_population(
         cfg, [z_actor.clone_with_fixed_z(torch.zeros(cfg.z_dim)).module[0] for _ in range(cfg.num_agents)]
     )
-    controller = make_meta_controller(cfg, z_actor, vae, population, exploration_scale=0.5)
+    controller = make_meta_controller(cfg, z_actor, vae, population)
     assert (controller.num_keep, controller.interval, controller.theta, controller.window) == (2, 3, 0.3, 10)
     assert controller.eval_seed == 8 and controller.exploration_scale == 0.5
     assert controller.ppo is population.ppo and controller.collector is population.collector
     expected = torch.randn(4, cfg.z_dim, generator=torch.Generator().manual_seed(11))
     assert torch.equal(controller.sample_z(4), expected), "codes drawn from a generator seeded seed + 4"
     population.collector.shutdown()
+
+
+def test_a_rejected_config_leaves_no_run_directory(tmp_path):
+    with pytest.raises(ValueError, match="window"):
+        RecipeRun(HTSEConfig(window=400, runs=tmp_path), "htse")
+    assert not any(tmp_path.iterdir()), "validation comes before anything is written"
+
+
+def test_task_defaults_come_under_the_flags():
+    from torchrl_htse.experiment import parse_config
+
+    point = HTSEConfig.for_task("point")
+    assert (point.gae_lambda, point.final_iterations, point.steps_per_iteration) == (1.0, None, 100)
+    maze = parse_config(HTSEConfig, ["--env", "maze", "--gae-lambda", "0.9"])
+    assert maze.selection_interval == 100 and maze.gae_lambda == 0.9, "the flag wins over the task's default"
+    assert PopulationConfig.for_task("point") == PopulationConfig(), "POINT sets no baseline defaults"
+    with pytest.raises(SystemExit, match="env must be a registered task"):
+        parse_config(HTSEConfig, ["--env", "moon"])

@@ -46,3 +46,7 @@ COLLISION = "collision"
 TRAFFIC_POSITION = "traffic_position"
 #: Which entries of ``traffic_position`` hold a vehicle on the road, shape ``[..., cars]`` bool.
 TRAFFIC_MASK = "traffic_mask"
+#: Which steps of a collected or evaluated batch are valid (the first episode, or a padded trajectory).
+MASK = ("collector", "mask")
+#: Trajectory index of each step in a collected batch (TorchRL's collectors write it).
+TRAJ_IDS = ("collector", "traj_ids")

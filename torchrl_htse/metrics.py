@@ -188,7 +188,7 @@ def resample_trajectories(
     lo = times.floor().long().clamp(max=t - 1)
     hi = (lo + 1).clamp(max=t - 1)
     w = (times - lo.to(times.dtype)).unsqueeze(-1)
-    gather = lambda idx: positions.gather(1, idx.unsqueeze(-1).expand(n, num_points, 2))  # noqa: E731
+    gather = lambda idx: positions.gather(1, idx.unsqueeze(-1).expand(n, num_points, positions.shape[-1]))  # noqa: E731
     return gather(lo) * (1 - w) + gather(hi) * w
 
 
@@ -226,7 +226,7 @@ def vendi_score(
     paths = resample_trajectories(positions, num_points, lengths).to(torch.float64)
     n = paths.shape[0]
     if bandwidth is None:
-        flat = paths.reshape(-1, 2)
+        flat = paths.reshape(-1, paths.shape[-1])
         extent = (flat.max(0).values - flat.min(0).values).max().item()
         bandwidth = 0.1 * extent if extent > 0 else 1.0
     if not bandwidth > 0:
@@ -239,25 +239,56 @@ def vendi_score(
     return math.exp(-(eig * eig.log()).sum().item())
 
 
+def derived_arena(positions: torch.Tensor, margin: float = 0.05) -> tuple[float, float, float, float]:
+    """``(x_min, x_max, y_min, y_max)`` around every position ``[..., 2]``, widened by ``margin`` of its span.
+
+    The arena of the grid archive for a task that gives none. A span of zero widens to 1.
+
+    Examples:
+        >>> derived_arena(torch.tensor([[0.0, 0.0], [1.0, 2.0]]), margin=0.0)
+        (0.0, 1.0, 0.0, 2.0)
+    """
+    flat = positions.reshape(-1, positions.shape[-1]).to(torch.float64)
+    low, high = flat.min(0).values, flat.max(0).values
+    span = (high - low).clamp(min=0)
+    pad = torch.where(span > 0, margin * span, torch.full_like(span, 0.5))
+    low, high = (low - pad).tolist(), (high + pad).tolist()
+    return (low[0], high[0], low[1], high[1])
+
+
 def population_metrics(
     *,
     returns: torch.Tensor,
     positions: torch.Tensor,
-    reached_goal: torch.Tensor,
-    route_classes: torch.Tensor,
-    layout,
+    reached_goal: torch.Tensor | None = None,
+    route_classes: torch.Tensor | None = None,
+    layout=None,
     lengths: torch.Tensor | None = None,
+    arena: Sequence[float] | None = None,
+    qd_offset: float | None = None,
+    archive: bool = True,
     cells: tuple[int, int] = (10, 10),
 ) -> dict[str, float]:
-    """Every quality and diversity metric of one evaluation of a population of N agents.
+    """Every quality and diversity metric of one evaluation of a population of N agents, for any task.
+
+    What needs only returns and the behaviour works everywhere: returns, pairwise trajectory distances and
+    the Vendi score. Success and route classes come in where they are given, and so do coverage and QD-score
+    of a grid archive over final positions (2-D behaviours, with ``archive``): on ``arena`` (or the layout's)
+    when given, else on bounds derived from these positions (:func:`derived_arena`), and with ``qd_offset``
+    (or the layout's :func:`worst_return`) as the lower bound on the return, else this evaluation's lowest
+    return (then the QD-scores of two evaluations are not on one scale: give the offset to compare runs).
 
     Args (keyword only):
         returns: episode return per agent ``[N]``.
-        positions: evaluation trajectory per agent ``[N, T, 2]``.
-        reached_goal: ``[N]`` bool.
-        route_classes: ``[N]`` route class per agent (``env.route_class``).
-        layout: the task's :class:`~torchrl_htse.envs.NavigationLayout` (arena, QD offset).
-        lengths: valid steps per trajectory (default: all ``T``); the final position is the last valid one.
+        positions: evaluation trajectory per agent ``[N, T, D]`` (padded after its end with its last value).
+        reached_goal: ``[N]`` bool, or None where the task has no success test.
+        route_classes: ``[N]`` route class per agent, or None.
+        layout: a :class:`~torchrl_htse.envs.NavigationLayout` whose arena and worst return to use.
+        lengths: valid steps per trajectory: the Vendi score then compares the valid parts resampled to one
+            length (None: step by step in time); the final position is the last valid one.
+        arena: ``(x_min, x_max, y_min, y_max)`` of the grid archive.
+        qd_offset: lower bound on the return, subtracted in the QD-score.
+        archive: compute coverage and QD-score.
         cells: grid of the archive over final positions.
 
     Returns:
@@ -270,26 +301,43 @@ def population_metrics(
         ...     layout=POINT_LAYOUT)
         >>> m["median_return"], m["success_rate"], m["routes"], m["routes_successful"]
         (-60.0, 0.3333333432674408, 2, 1)
+        >>> m = population_metrics(returns=torch.tensor([-1.0, -2.0]), positions=torch.rand(2, 5, 3))
+        >>> sorted(m)[:3], "success_rate" in m, "coverage" in m  # no success test, a 3-d behaviour: no archive
+        (['max_return', 'mean_pairwise_distance', 'mean_return'], False, False)
     """
     returns = _check_vector(returns, "returns").float()
     positions = _check_trajectories(positions)
-    n, t, _ = positions.shape
+    n, t, d = positions.shape
     if returns.shape[0] != n:
         raise ValueError(f"returns must have one entry per trajectory ({n}), got {returns.shape[0]}")
     last = (torch.full((n,), t) if lengths is None else torch.as_tensor(lengths)) - 1
     final = positions[torch.arange(n), last]
-    metrics = {
+    median = median_agent_return(returns)
+    metrics: dict[str, float] = {
         "mean_return": returns.mean().item(),
-        "median_return": median_agent_return(returns).item(),
+        "median_return": median.item(),
         "max_return": returns.max().item(),
-        "median_return_signed_log": signed_log(median_agent_return(returns)).item(),
-        "success_rate": success_rate(reached_goal),
-        "routes": distinct_routes(route_classes),
-        "routes_successful": distinct_routes(route_classes, mask=reached_goal.bool()),
+        "median_return_signed_log": signed_log(median).item(),
     }
-    metrics.update(
-        grid_archive_scores(final, returns, layout.arena, cells=cells, offset=worst_return(layout))
-    )
+    if reached_goal is not None:
+        metrics["success_rate"] = success_rate(reached_goal)
+    if route_classes is not None:
+        metrics["routes"] = distinct_routes(route_classes)
+        if reached_goal is not None:
+            metrics["routes_successful"] = distinct_routes(route_classes, mask=reached_goal.bool())
+    if archive and d == 2:
+        if layout is not None:
+            arena = layout.arena if arena is None else arena
+            qd_offset = worst_return(layout) if qd_offset is None else qd_offset
+        metrics.update(
+            grid_archive_scores(
+                final,
+                returns,
+                derived_arena(positions) if arena is None else arena,
+                cells=cells,
+                offset=returns.min().item() if qd_offset is None else qd_offset,
+            )
+        )
     if n >= 2:
         metrics.update(trajectory_distance_stats(positions))
         metrics["vendi_score"] = vendi_score(positions, lengths=lengths)
@@ -304,7 +352,7 @@ def _check_vector(x: torch.Tensor, name: str) -> torch.Tensor:
 
 
 def _check_trajectories(positions: torch.Tensor) -> torch.Tensor:
-    if not isinstance(positions, torch.Tensor) or positions.ndim != 3 or positions.shape[-1] != 2:
+    if not isinstance(positions, torch.Tensor) or positions.ndim != 3 or positions.shape[-1] < 1:
         shape = tuple(positions.shape) if isinstance(positions, torch.Tensor) else type(positions).__name__
-        raise ValueError(f"positions must have shape [N, T, 2], got {shape}")
+        raise ValueError(f"positions must have shape [N, T, D], got {shape}")
     return positions

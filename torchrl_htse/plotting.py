@@ -5,7 +5,7 @@ Uses matplotlib's object API with the non-interactive Agg backend, so figures re
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import matplotlib
@@ -44,6 +44,46 @@ def draw_layout(ax: Axes, layout: NavigationLayout) -> Axes:
     ax.set_ylim(y0 - margin, y1 + margin)
     ax.set_aspect("equal")
     return ax
+
+
+#: What a trajectory figure is drawn over: a navigation layout, a task's ``draw(ax)``, or nothing.
+Background = NavigationLayout | Callable[[Axes], object] | None
+
+
+def draw_background(ax: Axes, background: Background) -> Axes:
+    """Draw ``background`` on ``ax``: a :class:`NavigationLayout` (:func:`draw_layout`), a ``draw(ax)``
+    callable (a task's :attr:`~torchrl_htse.tasks.Task.draw`), or, for None, equal axes that fit the data.
+
+    Examples:
+        >>> fig, ax = plt.subplots()
+        >>> draw_background(ax, None).get_aspect()
+        1.0
+        >>> plt.close(fig)
+    """
+    if isinstance(background, NavigationLayout):
+        return draw_layout(ax, background)
+    if background is not None:
+        background(ax)
+        return ax
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.grid(True, linewidth=0.3, alpha=0.5)
+    return ax
+
+
+def as_plane(positions: torch.Tensor) -> torch.Tensor:
+    """Behaviour trajectories ``[N, T, D]`` as points in a plane: the first two entries, or (step, value) for D = 1.
+
+    Examples:
+        >>> as_plane(torch.zeros(2, 3, 1))[0, :, 0].tolist(), as_plane(torch.zeros(2, 3, 4)).shape
+        ([0.0, 1.0, 2.0], torch.Size([2, 3, 2]))
+    """
+    positions = torch.as_tensor(positions).detach().cpu().float()
+    if positions.ndim != 3:
+        raise ValueError(f"positions must have shape [N, T, D], got {tuple(positions.shape)}")
+    if positions.shape[-1] >= 2:
+        return positions[..., :2]
+    steps = torch.arange(positions.shape[1], dtype=positions.dtype).expand(positions.shape[0], -1)
+    return torch.stack([steps, positions[..., 0]], -1)
 
 
 def plot_trajectories(
@@ -105,7 +145,7 @@ def save_figure(fig: Figure, path: str | Path) -> Path:
 
 
 def plot_best_trajectories(
-    layout: NavigationLayout,
+    layout: Background,
     positions: torch.Tensor,
     returns: torch.Tensor,
     *,
@@ -117,8 +157,8 @@ def plot_best_trajectories(
     """The trajectories of the ``k`` best agents over the layout (paper Fig. 3b).
 
     Args:
-        layout: the task layout.
-        positions: one evaluation trajectory per agent, ``[N, T, 2]``.
+        layout: what to draw under them (:data:`Background`: a layout, a task's ``draw``, or None).
+        positions: one evaluation trajectory per agent, ``[N, T, D]`` (see :func:`as_plane`).
         returns: their returns ``[N]``; the ``k`` highest are drawn, labelled with agent index and return.
 
     Keyword Args:
@@ -134,7 +174,7 @@ def plot_best_trajectories(
         ['agent 7 (7.0)', 'agent 6 (6.0)', 'agent 5 (5.0)']
         >>> plt.close(fig)
     """
-    positions = torch.as_tensor(positions).detach().cpu()
+    positions = as_plane(positions)
     returns = torch.as_tensor(returns).detach().cpu()
     if returns.shape != positions.shape[:1]:
         raise ValueError(
@@ -143,7 +183,7 @@ def plot_best_trajectories(
     best = returns.argsort(descending=True)[: min(k, len(returns))]
     if ax is None:
         _, ax = plt.subplots(figsize=(5, 5))
-    draw_layout(ax, layout)
+    draw_background(ax, layout)
     for i in best.tolist():
         end = positions.shape[1] if lengths is None else int(lengths[i])
         traj = positions[i, :end]
@@ -208,7 +248,7 @@ def plot_reward_curves(
 
 
 def plot_population_snapshots(
-    layout: NavigationLayout,
+    layout: Background,
     snapshots: dict[str, torch.Tensor],
     *,
     highlight: int | None = None,
@@ -217,8 +257,8 @@ def plot_population_snapshots(
     """Every agent's trajectory at several moments side by side, e.g. before and after a selection (Fig. 6b/c).
 
     Args:
-        layout: the task layout.
-        snapshots: title -> trajectories ``[N, T, 2]`` (agent ``i`` keeps its colour in every panel).
+        layout: what to draw under them (:data:`Background`).
+        snapshots: title -> trajectories ``[N, T, D]`` (agent ``i`` keeps its colour in every panel).
 
     Keyword Args:
         highlight: an agent index drawn thicker, with an arrow to its end point.
@@ -235,8 +275,8 @@ def plot_population_snapshots(
         raise ValueError("snapshots must hold at least one entry")
     fig, axes = plt.subplots(1, len(snapshots), figsize=(4.5 * len(snapshots), 4.5), squeeze=False)
     for ax, (name, positions) in zip(axes[0], snapshots.items()):
-        positions = torch.as_tensor(positions).detach().cpu()
-        draw_layout(ax, layout)
+        positions = as_plane(positions)
+        draw_background(ax, layout)
         for i, traj in enumerate(positions):
             end = traj.shape[0] if lengths is None or name not in lengths else int(lengths[name][i])
             traj = traj[:end]

@@ -17,15 +17,12 @@ from torchrl.collectors.utils import split_trajectories
 from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-from torchrl_htse._keys import AGENT
+from torchrl_htse._keys import AGENT, MASK, TRAJ_IDS
+from torchrl_htse.modules._population import find_population_module
 
-from ._env import as_population_env, population_env_factory
-from ._module import PopulationModule
+from ._env import as_population_env, population_env_factory, static_max_steps
 
 __all__ = ["PopulationCollector"]
-
-_TRAJ_IDS = ("collector", "traj_ids")
-_MASK = ("collector", "mask")
 
 
 class PopulationCollector(BaseCollector):
@@ -72,6 +69,8 @@ class PopulationCollector(BaseCollector):
         eval_env: the environment :meth:`evaluate` runs on (batch ``[N]`` or ``[N, E']``), or a
             callable making it. Defaults to the kept copy (workers) or a new ``create_env_fn()``
             made on first use; required when ``create_env_fn`` is an environment instance.
+        eval_steps: the most steps of an evaluation rollout (:meth:`evaluate`); defaults to the evaluation
+            environment's ``max_steps`` where it defines one.
         agent_key: where to write the agent index. Defaults to ``"agent"``.
         exploration_type: exploration mode while collecting. Defaults to ``RANDOM`` (sampling).
         **collector_kwargs: passed on to TorchRL's collector (e.g. ``max_frames_per_traj``,
@@ -85,7 +84,8 @@ class PopulationCollector(BaseCollector):
     Examples:
         >>> from torch import nn
         >>> from tensordict.nn import NormalParamExtractor, TensorDictModule
-        >>> from torchrl_htse.collectors import PopulationCollector, make_population_actor
+        >>> from torchrl_htse.collectors import PopulationCollector
+        >>> from torchrl_htse.modules import make_population_actor
         >>> from torchrl_htse.envs import PointEnv
         >>> N, E = 3, 4
         >>> env = PointEnv((N, E), seed=0)
@@ -117,12 +117,13 @@ class PopulationCollector(BaseCollector):
         num_workers: int | None = None,
         split_trajs: bool = False,
         eval_env: EnvBase | Callable[[], EnvBase] | None = None,
+        eval_steps: int | None = None,
         agent_key: str = AGENT,
         exploration_type: ExplorationType = ExplorationType.RANDOM,
         **collector_kwargs: Any,
     ) -> None:
         super().__init__()
-        self.population = _find_population(policy)
+        self.population = find_population_module(policy, name="policy")
         self.policy = policy
         self.num_agents = self.population.num_agents
         self.agent_key = agent_key
@@ -136,6 +137,11 @@ class PopulationCollector(BaseCollector):
         if not isinstance(num_workers, int) or isinstance(num_workers, bool) or num_workers < 1:
             raise ValueError(f"num_workers: expected None or a positive integer, got {num_workers!r}.")
         self.num_workers = num_workers
+        if eval_steps is not None and (
+            isinstance(eval_steps, bool) or not isinstance(eval_steps, int) or eval_steps < 1
+        ):
+            raise ValueError(f"eval_steps: expected None or a positive integer, got {eval_steps!r}.")
+        self.eval_steps = eval_steps
         for name in ("split_trajs", "cat_results", "create_env_kwargs", "policy_factory"):
             if name in collector_kwargs:
                 raise ValueError(
@@ -234,12 +240,21 @@ class PopulationCollector(BaseCollector):
             raise
 
     def iterator(self) -> Iterator[TensorDictBase]:
-        """Yields batches of shape ``[N, E, T]`` (``[N, max_trajs, max_len]`` with ``split_trajs``)."""
-        for data in self._collector:
-            data = self._to_population_layout(data, workers=self.num_workers > 1)
-            if self.split_trajs:
-                data = self._split(data)
-            yield data
+        """Yields batches of shape ``[N, E, T]`` (``[N, max_trajs, max_len]`` with ``split_trajs``).
+
+        TorchRL's collector sets torch's thread count back to its own default when a finite loop ends;
+        the caller's setting (one thread beside the physics, see above) is restored here, so work after
+        the loop (e.g. fitting a model) does not slow down.
+        """
+        threads = torch.get_num_threads()
+        try:
+            for data in self._collector:
+                data = self._to_population_layout(data, workers=self.num_workers > 1)
+                if self.split_trajs:
+                    data = self._split(data)
+                yield data
+        finally:
+            torch.set_num_threads(threads)
 
     def _to_population_layout(self, data: TensorDictBase, *, workers: bool) -> TensorDictBase:
         """[N, T] / [N, E, T] / [W, N, (E,) T] -> [N, E, T] with an agent-index entry."""
@@ -260,7 +275,7 @@ class PopulationCollector(BaseCollector):
 
     def _split(self, data: TensorDictBase) -> TensorDictBase:
         data.names = None
-        per_agent = [split_trajectories(data[i], trajectory_key=_TRAJ_IDS) for i in range(self.num_agents)]
+        per_agent = [split_trajectories(data[i], trajectory_key=TRAJ_IDS) for i in range(self.num_agents)]
         max_trajs = max(td.batch_size[0] for td in per_agent)
         max_len = max(td.batch_size[1] for td in per_agent)
         padded = [
@@ -331,7 +346,9 @@ class PopulationCollector(BaseCollector):
         if self.closed:
             return
         self.closed = True
+        threads = torch.get_num_threads()
         self._collector.shutdown(timeout=timeout, close_env=close_env, raise_on_error=raise_on_error)
+        torch.set_num_threads(threads)
         if close_env:
             for env in self._owned_envs:
                 if not env.is_closed:
@@ -405,7 +422,7 @@ class PopulationCollector(BaseCollector):
         trajectories.
 
         Args:
-            num_steps: the most steps per rollout; defaults to the environment's ``max_steps``.
+            num_steps: the most steps per rollout; defaults to ``eval_steps``, then the environment's ``max_steps``.
 
         Keyword Args:
             seed: seeds the evaluation environment before its reset.
@@ -419,12 +436,14 @@ class PopulationCollector(BaseCollector):
             ``("collector", "mask")`` entry that is ``True`` on the steps of the first episode.
 
         Raises:
-            ValueError: if ``num_steps`` is missing (and the env has no ``max_steps``) or not positive.
+            ValueError: if ``num_steps`` is missing (no ``eval_steps`` and the env has no ``max_steps``) or not
+                positive.
 
         Examples:
             >>> from torch import nn
             >>> from tensordict.nn import NormalParamExtractor, TensorDictModule
-            >>> from torchrl_htse.collectors import PopulationCollector, make_population_actor
+            >>> from torchrl_htse.collectors import PopulationCollector
+            >>> from torchrl_htse.modules import make_population_actor
             >>> from torchrl_htse.envs import PointEnv
             >>> net = lambda: TensorDictModule(nn.Sequential(nn.Linear(6, 4), NormalParamExtractor()),
             ...                                ["observation"], ["loc", "scale"])
@@ -438,11 +457,11 @@ class PopulationCollector(BaseCollector):
         """
         env = self.eval_env
         if num_steps is None:
-            num_steps = getattr(env, "max_steps", None)
+            num_steps = self.eval_steps if self.eval_steps is not None else static_max_steps(env)
         if not isinstance(num_steps, int) or isinstance(num_steps, bool) or num_steps < 1:
             raise ValueError(
-                f"num_steps: expected a positive integer (the environment has no max_steps to default "
-                f"to), got {num_steps!r}."
+                f"num_steps: expected a positive integer (give the collector eval_steps, or an evaluation "
+                f"env with max_steps, to default to), got {num_steps!r}."
             )
         if seed is not None:
             env.set_seed(seed)
@@ -454,17 +473,5 @@ class PopulationCollector(BaseCollector):
             mask = (done.long().cumsum(-1) - done.long()) == 0
         else:
             mask = torch.ones_like(done)
-        out.set(_MASK, mask)
+        out.set(MASK, mask)
         return out
-
-
-def _find_population(policy: nn.Module) -> PopulationModule:
-    if not isinstance(policy, nn.Module):
-        raise ValueError(f"policy: expected a TensorDict module, got {type(policy).__name__}.")
-    found = [m for m in policy.modules() if isinstance(m, PopulationModule)]
-    if len(found) != 1:
-        raise ValueError(
-            "policy: expected a module containing exactly one PopulationModule (the stacked agents, "
-            f"e.g. from make_population_actor), found {len(found)}."
-        )
-    return found[0]

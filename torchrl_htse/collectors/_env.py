@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import functools
 from collections.abc import Callable
+from inspect import getattr_static
 
 from tensordict import TensorDictBase
 from torchrl.envs import BatchSizeTransform, EnvBase, TransformedEnv
@@ -13,6 +14,21 @@ __all__ = ["as_population_env"]
 
 def _reshape(tensordict: TensorDictBase, shape: tuple[int, int]) -> TensorDictBase:
     return tensordict.reshape(shape)
+
+
+class PopulationLayout(BatchSizeTransform):
+    """Lays a flat ``[N * E]`` batch out as ``[N, E]``, agent-major, in both directions.
+
+    TorchRL's :class:`~torchrl.envs.BatchSizeTransform` reshapes what the env returns but not the
+    ``"_reset"`` mask of a partial reset on its way in, so a flat :class:`~torchrl.envs.SerialEnv` or
+    :class:`~torchrl.envs.ParallelEnv` below it received an ``[N, E]`` mask at its first auto-reset and failed;
+    here the reset input is flattened back to the env's batch like every other input.
+    """
+
+    enable_inv_on_reset = True
+
+    def __init__(self, shape: tuple[int, int]) -> None:
+        super().__init__(reshape_fn=functools.partial(_reshape, shape=tuple(shape)))
 
 
 def as_population_env(env: EnvBase, num_agents: int, *, name: str = "env") -> EnvBase:
@@ -47,7 +63,7 @@ def as_population_env(env: EnvBase, num_agents: int, *, name: str = "env") -> En
         return env
     if len(batch) == 1 and batch[0] > num_agents and batch[0] % num_agents == 0:
         shape = (num_agents, batch[0] // num_agents)
-        return TransformedEnv(env, BatchSizeTransform(reshape_fn=functools.partial(_reshape, shape=shape)))
+        return TransformedEnv(env, PopulationLayout(shape))
     raise ValueError(
         f"{name}: expected an environment of batch size [N], [N, E] or [N * E] with N = num_agents = "
         f"{num_agents} (the policy's population size), got batch_size={list(batch)}. Build it as e.g. "
@@ -64,3 +80,13 @@ def population_env_factory(create_env_fn: Callable[[], EnvBase], num_agents: int
         if isinstance(env, EnvBase) and not env.is_closed:
             env.close()
         raise
+
+
+def static_max_steps(env: EnvBase) -> int | None:
+    """``env.max_steps`` where the env defines one, without waking a batched env's workers (else None)."""
+    try:
+        getattr_static(env, "max_steps")
+    except AttributeError:
+        return None
+    value = env.max_steps
+    return value if isinstance(value, int) and not isinstance(value, bool) else None

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Sequence
 
 import torch
@@ -31,6 +32,27 @@ def _check_options(owner: str, k: int, theta: float, quality_scale: str, eps: fl
         raise ValueError(f"{owner}: quality_scale must be one of {_QUALITY_SCALES}, got {quality_scale!r}")
     if eps is not None:
         check_eps(owner, eps)
+
+
+class _FillWarning:
+    """Remembers each call's ``num_greedy`` and warns once when the greedy ran out of rank before ``k``."""
+
+    #: ``[...]`` how many of the ``k`` of each set the last call chose for diversity; the rest were filled
+    #: by quality alone (the embeddings span fewer than ``k`` directions). None before the first call.
+    num_greedy: torch.Tensor | None = None
+    _warned: bool = False
+
+    def _note_fill(self, result: SelectResult) -> None:
+        self.num_greedy = result.num_greedy
+        least = int(result.num_greedy.min())
+        if least < self.k and not self._warned:
+            self._warned = True
+            warnings.warn(
+                f"{type(self).__name__}: the embeddings span fewer directions than k = {self.k}: only {least} "
+                f"of the {self.k} were chosen for diversity, the other {self.k - least} by quality alone "
+                "(see num_greedy); use richer embeddings or a smaller k. Warned once per module.",
+                stacklevel=3,
+            )
 
 
 def _select_candidates(
@@ -73,7 +95,7 @@ def _select_candidates(
     return select(quality, embedding, k, theta, quality_scale=quality_scale, eps=eps)
 
 
-class DPPSelect(TensorDictModuleBase):
+class DPPSelect(_FillWarning, TensorDictModuleBase):
     """Marks ``k`` diverse, high-quality candidates of a tensordict: HTSE's selection (paper Eq. 6-9).
 
     The candidates are the entries along the tensordict's **last batch dim**: a population
@@ -100,6 +122,9 @@ class DPPSelect(TensorDictModuleBase):
         quality_scale: how qualities become the kernel's scaled returns, see :func:`scale_quality`.
         eps: diversity-gain threshold of :func:`select`; ``None`` for its dtype-aware default.
 
+    When the embeddings span fewer than ``k`` directions, :func:`select` fills the last slots by quality;
+    :attr:`num_greedy` then says how many of each set were chosen for diversity, and the module warns once.
+
     Examples:
         >>> import torch
         >>> from tensordict import TensorDict
@@ -120,6 +145,13 @@ class DPPSelect(TensorDictModuleBase):
         >>> batched = DPPSelect(k=2)(population.expand(3, 4).clone())  # sets of candidates
         >>> batched["dpp_selected"].shape
         torch.Size([3, 4])
+        >>> select_all = DPPSelect(k=3, theta=0.0)
+        >>> import warnings
+        >>> with warnings.catch_warnings(record=True) as caught:
+        ...     warnings.simplefilter("always")
+        ...     _ = select_all(population.clone())  # 2-d embeddings: the third pick is a quality fill
+        >>> select_all.num_greedy, len(caught)
+        (tensor(2), 1)
     """
 
     def __init__(
@@ -147,6 +179,7 @@ class DPPSelect(TensorDictModuleBase):
         result = _select_candidates(
             type(self).__name__, tensordict, self.in_keys, self.k, self.theta, self.quality_scale, self.eps
         )
+        self._note_fill(result)
         index = result.index
         order = torch.full(tensordict.batch_size, -1, dtype=torch.long, device=index.device)
         order.scatter_(-1, index, torch.arange(self.k, device=index.device).expand_as(index))
@@ -159,14 +192,17 @@ class DPPSelect(TensorDictModuleBase):
         return f"k={self.k}, theta={self.theta}, in_keys={self.in_keys}, out_keys={self.out_keys}"
 
 
-class DPPSubsample(Transform):
+class DPPSubsample(_FillWarning, Transform):
     """Keeps ``k`` diverse, high-quality entries of each tensordict it sees, e.g. of a replay-buffer sample.
 
     A TorchRL :class:`~torchrl.envs.transforms.Transform` for :meth:`ReplayBuffer.append_transform
     <torchrl.data.ReplayBuffer.append_transform>`: every sampled batch of ``N`` entries comes out
     as the ``k`` chosen by :func:`select` (in pick order), so a learner trains on a batch that
-    covers the buffer's variety instead of its most common cases. With ``invert=True`` it runs
-    on writing instead, and the buffer only stores a diverse subset of each incoming batch.
+    covers the buffer's variety instead of its most common cases. Appended with
+    ``rb.append_transform(DPPSubsample(k), invert=True)`` (an option of the buffer's method, not of
+    this class) it runs on writing instead, and the buffer only stores a diverse subset of each
+    incoming batch. Like :class:`DPPSelect` it records :attr:`num_greedy` and warns once when the
+    embeddings span fewer than ``k`` directions and the last slots are filled by quality.
     Exact duplicates (sampling with replacement) have no diversity gain, so they are only kept
     when fewer than ``k`` distinct entries exist.
 
@@ -197,7 +233,7 @@ class DPPSubsample(Transform):
         >>> _ = torch.manual_seed(0)
         >>> rb = ReplayBuffer(storage=LazyTensorStorage(100), batch_size=64)
         >>> _ = rb.extend(TensorDict(
-        ...     observation=torch.randn(100, 3), reward=torch.randn(100, 1), batch_size=[100]
+        ...     observation=torch.randn(100, 32), reward=torch.randn(100, 1), batch_size=[100]
         ... ))
         >>> _ = rb.append_transform(DPPSubsample(k=16, in_keys=("observation", "reward")))
         >>> rb.sample().batch_size
@@ -230,6 +266,7 @@ class DPPSubsample(Transform):
         result = _select_candidates(
             type(self).__name__, tensordict, self.in_keys, self.k, self.theta, self.quality_scale, self.eps
         )
+        self._note_fill(result)
         if tensordict.batch_dims == 1:
             return tensordict[result.index]
         return tensordict.gather(dim=-1, index=result.index)

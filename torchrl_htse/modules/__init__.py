@@ -1,4 +1,4 @@
-"""TensorDict modules of the trajectory embedding model (paper Fig. 1).
+"""TensorDict modules: the trajectory embedding model (paper Fig. 1) and the stacked population.
 
 * :class:`TrajectoryEncoder` q_phi(z | tau), :class:`TrajectoryDecoder` p_theta(tau | z) and the
   :class:`TrajectoryVAE` that ties them;
@@ -6,21 +6,29 @@
   :meth:`~ZConditionedActor.clone_with_fixed_z` gives a population member;
 * :class:`ReplayScoredActor`, the sampling actor of every PPO learner here: its log-probabilities are
   the ones the PPO loss recomputes from the stored actions; :func:`tanh_normal_kwargs`, the bounded
-  TanhNormal every policy here samples from.
+  TanhNormal every policy here samples from;
+* :class:`PopulationModule`: N stacked copies of a deterministic TensorDict module (the network that
+  outputs ``loc``/``scale``, or a critic), vmapped over the leading agent dimension;
+  :func:`make_population_actor`, a sampling actor for the whole population around those networks;
+  :func:`find_population_module`, the stacked agents inside an actor or critic.
 """
 
 from __future__ import annotations
 
+from torchrl_htse.modules._population import PopulationModule, find_population_module, make_population_actor
 from torchrl_htse.modules._replay_scored_actor import LOC_BOUND, ReplayScoredActor, tanh_normal_kwargs
 from torchrl_htse.modules._trajectory_vae import TrajectoryDecoder, TrajectoryEncoder, TrajectoryVAE
 from torchrl_htse.modules._z_actor import ZConditionedActor
 
 __all__ = [
     "LOC_BOUND",
+    "PopulationModule",
     "ReplayScoredActor",
     "TrajectoryDecoder",
     "TrajectoryEncoder",
     "TrajectoryVAE",
     "ZConditionedActor",
+    "find_population_module",
+    "make_population_actor",
     "tanh_normal_kwargs",
 ]

@@ -5,13 +5,12 @@
   :func:`behavior_cloning_loss` (Eq. (3)), :func:`kl_to_standard_normal` and
   :func:`gaussian_reconstruction_loss` (the ELBO);
 * :func:`trajectory_distance`, the paper's distance between trajectories.
-* :class:`DvDLoss`, the diversity term ``-lambda log det(K)`` of the DvD-PPO baseline, with
-  :func:`dvd_kernel` and :func:`dvd_log_det`.
+
+The baselines' losses live with their baselines (:mod:`torchrl_htse.baselines.dvd`).
 """
 
 from __future__ import annotations
 
-from torchrl_htse.objectives._dvd import DvDLoss, dvd_kernel, dvd_log_det
 from torchrl_htse.objectives._embedding_loss import TrajectoryEmbeddingLoss
 from torchrl_htse.objectives._functional import (
     behavior_cloning_loss,
@@ -22,11 +21,8 @@ from torchrl_htse.objectives._functional import (
 )
 
 __all__ = [
-    "DvDLoss",
     "TrajectoryEmbeddingLoss",
     "behavior_cloning_loss",
-    "dvd_kernel",
-    "dvd_log_det",
     "gaussian_reconstruction_loss",
     "kl_to_standard_normal",
     "trajectory_contrastive_loss",

@@ -1,7 +1,7 @@
 """Population PPO: one vectorised clipped-PPO update for N independent agents.
 
 One :class:`~torchrl.objectives.ClipPPOLoss` and one :class:`~torchrl.objectives.value.GAE` act on
-the whole population: actor and critic are :class:`~torchrl_htse.collectors.PopulationModule`
+the whole population: actor and critic are :class:`~torchrl_htse.modules.PopulationModule`
 networks (stacked parameters, vmapped), the batch keeps its leading agent dimension
 ``[N, minibatch]``, and the loss is reduced per agent. Agents stay independent: agent ``i``'s loss
 depends only on agent ``i``'s data and parameters, advantages are normalised per agent, gradients
@@ -14,7 +14,7 @@ agents), and a :class:`SharedCritic` instead of per-agent critics (QD-PPO's grou
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from typing import Any
 
 import torch
@@ -24,8 +24,8 @@ from torch import nn
 from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
 
-from torchrl_htse._keys import ACTION, ACTION_LOG_PROB, DONE, NEXT, REWARD, TERMINATED
-from torchrl_htse.collectors import PopulationModule
+from torchrl_htse._keys import ACTION, ACTION_LOG_PROB, DONE, MASK, NEXT, REWARD, TERMINATED
+from torchrl_htse.modules import find_population_module
 
 from ._optim import PopulationAdam, clip_grad_norm_per_agent
 from ._shared_critic import SharedCritic
@@ -33,7 +33,6 @@ from ._stats import episode_returns
 
 __all__ = ["PopulationPPO"]
 
-_MASK = ("collector", "mask")
 #: Names of the statistics :meth:`PopulationPPO.update` reports itself (an extra loss may not reuse them).
 _STAT_KEYS = frozenset(
     {"loss_objective", "loss_critic", "loss_entropy", "grad_norm", "kl", "clip_fraction", "entropy"}
@@ -61,10 +60,10 @@ class PopulationPPO(nn.Module):
     norm 0.5, no entropy bonus).
 
     Args:
-        actor: a sampling actor around a :class:`~torchrl_htse.collectors.PopulationModule`
-            (e.g. :func:`~torchrl_htse.collectors.make_population_actor`), writing
+        actor: a sampling actor around a :class:`~torchrl_htse.modules.PopulationModule`
+            (e.g. :func:`~torchrl_htse.modules.make_population_actor`), writing
             ``action_log_prob`` when collecting.
-        critic: a :class:`~torchrl_htse.collectors.PopulationModule` of value networks writing
+        critic: a :class:`~torchrl_htse.modules.PopulationModule` of value networks writing
             ``state_value`` (or a module containing exactly one), one critic per agent; or a
             :class:`SharedCritic`, whose G critics are each shared by a group of agents. Shared
             critics are trained on the sum of their agents' value losses by a second optimiser,
@@ -90,7 +89,7 @@ class PopulationPPO(nn.Module):
             any) and added to the summed population loss before the backward pass: a callable
             returning a scalar tensor, or a tensordict (e.g. a TorchRL ``LossModule``'s output)
             whose scalar ``loss_*`` entries are summed, such as
-            :class:`~torchrl_htse.objectives.DvDLoss`. Its gradient goes through the same
+            :class:`~torchrl_htse.baselines.dvd.DvDLoss`. Its gradient goes through the same
             per-agent clipping and optimiser. The mean over the gradient steps of each scalar entry
             (the ``loss_*`` ones and diagnostics such as DvD's ``log_det``) is reported in the
             statistics under its name (``loss_extra`` for a plain tensor), the same value for every
@@ -105,7 +104,8 @@ class PopulationPPO(nn.Module):
         >>> from torch import nn
         >>> from tensordict.nn import NormalParamExtractor, TensorDictModule
         >>> from torchrl.modules import ValueOperator
-        >>> from torchrl_htse.collectors import PopulationCollector, PopulationModule, make_population_actor
+        >>> from torchrl_htse.collectors import PopulationCollector
+        >>> from torchrl_htse.modules import PopulationModule, make_population_actor
         >>> from torchrl_htse.envs import PointEnv
         >>> from torchrl_htse.population import PopulationPPO
         >>> _ = torch.manual_seed(0)
@@ -150,7 +150,7 @@ class PopulationPPO(nn.Module):
         extra_loss: ExtraLoss | None = None,
     ) -> None:
         super().__init__()
-        self.actor_population = _find_population(actor, "actor")
+        self.actor_population = find_population_module(actor, name="actor")
         n = self.actor_population.num_agents
         #: The critic's :class:`SharedCritic` when agents share critics, else None.
         self.shared_critic: SharedCritic | None = critic if isinstance(critic, SharedCritic) else None
@@ -158,7 +158,7 @@ class PopulationPPO(nn.Module):
             self.critic_population = None
             critic_agents = self.shared_critic.num_agents
         else:
-            self.critic_population = _find_population(critic, "critic")
+            self.critic_population = find_population_module(critic, name="critic")
             critic_agents = self.critic_population.num_agents
         if critic_agents != n:
             raise ValueError(f"critic: holds {critic_agents} agents, the actor holds {n}; they must match.")
@@ -234,7 +234,7 @@ class PopulationPPO(nn.Module):
             (NEXT, TERMINATED),
         ]
         present = set(data.keys(include_nested=True))
-        if _MASK in present and not data.get(_MASK).all():
+        if MASK in present and not data.get(MASK).all():
             raise ValueError(
                 "data: holds zero-padded trajectories (a ('collector', 'mask') entry with padding); "
                 "collect with split_trajs=False for PPO."
@@ -432,19 +432,3 @@ def _explained_variance(flat: TensorDictBase) -> torch.Tensor:
 def _positive_int(value: Any, name: str) -> None:
     if not isinstance(value, int) or isinstance(value, bool) or value < 1:
         raise ValueError(f"{name}: expected a positive integer, got {value!r}.")
-
-
-def _find_population(module: nn.Module, name: str) -> PopulationModule:
-    if isinstance(module, PopulationModule):
-        return module
-    found: Sequence[PopulationModule] = (
-        [m for m in module.modules() if isinstance(m, PopulationModule)]
-        if isinstance(module, nn.Module)
-        else []
-    )
-    if len(found) != 1:
-        raise ValueError(
-            f"{name}: expected a PopulationModule or a module containing exactly one (stacked per-agent "
-            f"networks), found {len(found)}."
-        )
-    return found[0]

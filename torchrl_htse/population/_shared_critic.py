@@ -8,7 +8,7 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
-from torchrl_htse.collectors import PopulationModule
+from torchrl_htse.modules import PopulationModule
 
 __all__ = ["SharedCritic"]
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 from tensordict import TensorDictBase
 
-from torchrl_htse._keys import DONE, NEXT, REWARD
+from torchrl_htse._keys import DONE, MASK, NEXT, REWARD
 
 __all__ = ["episode_returns", "rollout_returns"]
 
@@ -80,9 +80,7 @@ def episode_returns(
 
 
 @torch.no_grad()
-def rollout_returns(
-    rollout: TensorDictBase, *, reward_key=(NEXT, REWARD), mask_key=("collector", "mask")
-) -> torch.Tensor:
+def rollout_returns(rollout: TensorDictBase, *, reward_key=(NEXT, REWARD), mask_key=MASK) -> torch.Tensor:
     """Undiscounted return of each trajectory of an evaluation rollout ``[N, E, T]``.
 
     Sums the rewards over the valid steps (``mask_key``, as written by

@@ -8,9 +8,7 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
 
-from torchrl_htse._keys import DONE, NEXT, POSITION, REWARD
-
-_MASK = ("collector", "mask")
+from torchrl_htse._keys import DONE, MASK, NEXT, POSITION, REWARD
 
 __all__ = ["OutcomeArchive", "episode_outcomes", "knn_novelty", "outcome_novelty_reward", "rollout_outcomes"]
 
@@ -53,7 +51,7 @@ def knn_novelty(
 
     Examples:
         >>> import torch
-        >>> from torchrl_htse.population import knn_novelty
+        >>> from torchrl_htse.baselines.qd import knn_novelty
         >>> reference = torch.tensor([[0.0, 0.0], [1.0, 0.0], [4.0, 0.0]])
         >>> knn_novelty(torch.tensor([[0.0, 3.0]]), reference, k=2)  # (3 + sqrt(10)) / 2
         tensor([3.0811])
@@ -91,7 +89,7 @@ class OutcomeArchive:
 
     Examples:
         >>> import torch
-        >>> from torchrl_htse.population import OutcomeArchive
+        >>> from torchrl_htse.baselines.qd import OutcomeArchive
         >>> archive = OutcomeArchive(2, k=2)
         >>> archive.add(torch.tensor([[0.0, 0.0], [1.0, 0.0], [4.0, 0.0]]))
         >>> len(archive), archive.novelty(torch.tensor([[0.0, 3.0]]))
@@ -163,7 +161,7 @@ def episode_outcomes(
     Examples:
         >>> import torch
         >>> from tensordict import TensorDict
-        >>> from torchrl_htse.population import episode_outcomes
+        >>> from torchrl_htse.baselines.qd import episode_outcomes
         >>> done = torch.tensor([[[False, True, False]], [[False, False, True]]]).unsqueeze(-1)  # [2, 1, 3, 1]
         >>> position = torch.arange(12.0).reshape(2, 1, 3, 2)
         >>> data = TensorDict({"next": {"done": done, "position": position}}, batch_size=[2, 1, 3])
@@ -227,7 +225,7 @@ def outcome_novelty_reward(
     Examples:
         >>> import torch
         >>> from tensordict import TensorDict
-        >>> from torchrl_htse.population import OutcomeArchive, outcome_novelty_reward
+        >>> from torchrl_htse.baselines.qd import OutcomeArchive, outcome_novelty_reward
         >>> done = torch.zeros(2, 1, 3, 1, dtype=torch.bool)
         >>> done[:, :, -1] = True  # each agent ends one episode at t = 2
         >>> position = torch.zeros(2, 1, 3, 2)
@@ -257,7 +255,7 @@ def outcome_novelty_reward(
 
 
 def rollout_outcomes(
-    rollout: TensorDictBase, *, position_key: NestedKey = (NEXT, POSITION), mask_key: NestedKey = _MASK
+    rollout: TensorDictBase, *, position_key: NestedKey = (NEXT, POSITION), mask_key: NestedKey = MASK
 ) -> torch.Tensor:
     """The outcome of each trajectory of an evaluation rollout ``[N, E, T]``: its last valid position.
 
@@ -275,7 +273,7 @@ def rollout_outcomes(
     Examples:
         >>> import torch
         >>> from tensordict import TensorDict
-        >>> from torchrl_htse.population import rollout_outcomes
+        >>> from torchrl_htse.baselines.qd import rollout_outcomes
         >>> position = torch.arange(10.0).reshape(1, 1, 5, 2)
         >>> mask = (torch.arange(5) < 3).reshape(1, 1, 5)  # the episode ended at t = 2
         >>> rollout = TensorDict({"next": {"position": position}, "collector": {"mask": mask}}, batch_size=[1, 1, 5])

@@ -42,7 +42,7 @@ class DvDBandit:
             :meth:`sample` before it or with a non-finite score.
 
     Examples:
-        >>> from torchrl_htse.population import DvDBandit
+        >>> from torchrl_htse.baselines.dvd import DvDBandit
         >>> bandit = DvDBandit((0.0, 0.5), lookback=2, warmup=2, seed=0)
         >>> for score in [1.0, 2.0, 3.0, 2.5, 4.0, 5.0]:
         ...     lam = bandit.sample()  # set the DvD loss's coef to lam, train, evaluate

@@ -14,9 +14,8 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from torchrl_htse.rundir import RunDirectory, truncate_rows
-
 from ._config import PopulationConfig, config_from_dict
+from ._rundir import RunDirectory, truncate_rows
 
 CHECKPOINT = "last.pt"
 
@@ -42,7 +41,7 @@ def set_rng_state(state: dict[str, Any]) -> None:
 class RecipeRun:
     """One run of a recipe: where it writes, what it logs, how it resumes.
 
-    * a fresh run creates ``cfg.runs/<name>-<time>/`` and writes ``config.json``;
+    * a fresh run validates the config, then creates ``cfg.runs/<name>_<task>-<time>/`` and writes ``config.json``;
     * ``cfg.resume = <run dir>`` reopens that directory, takes its saved config (the command line's
       other flags are ignored, so the resumed run is the same run) and :meth:`resume_state` returns its
       last checkpoint; CSV rows (metrics, evaluations, selections) logged after that checkpoint are
@@ -53,7 +52,7 @@ class RecipeRun:
 
     Args:
         cfg: the recipe's configuration.
-        name: the run's name (e.g. ``"htse_point"``).
+        name: the algorithm's name (e.g. ``"htse"``); the run directory is ``<name>_<task>-<time>``.
     """
 
     def __init__(self, cfg: PopulationConfig, name: str) -> None:
@@ -65,11 +64,12 @@ class RecipeRun:
             saved["resume"] = str(path)
             saved["progress"] = cfg.progress
             cfg = config_from_dict(type(cfg), saved)
+            cfg.validate()
             self.dir = RunDirectory(path.parent, path.name, exact_name=True)
         else:
-            self.dir = RunDirectory(cfg.runs, name)
+            cfg.validate()  # before anything is written: a rejected config leaves no run directory
+            self.dir = RunDirectory(cfg.runs, f"{name}_{cfg.task.slug}")
             self.dir.write_config(dataclasses.replace(cfg))
-        cfg.validate()
         self.cfg = cfg
         self.name = name
         self._wandb = None

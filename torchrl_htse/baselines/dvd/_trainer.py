@@ -2,8 +2,8 @@
 
 DvD-PPO (Parker-Holder et al., 2020, "Effective Diversity in Population Based Reinforcement Learning")
 trains the N agents jointly on the sum of their PPO losses minus ``lambda log det(K)``
-(:class:`~torchrl_htse.objectives.DvDLoss`); ``lambda`` is fixed (the HTSE paper's 0.01) or adapted by
-DvD's Thompson-sampling bandit (:class:`~torchrl_htse.population.DvDBandit`). There is no selection:
+(:class:`~torchrl_htse.baselines.dvd.DvDLoss`); ``lambda`` is fixed (the HTSE paper's 0.01) or adapted by
+DvD's Thompson-sampling bandit (:class:`~torchrl_htse.baselines.dvd.DvDBandit`). There is no selection:
 every agent is kept for the whole run.
 """
 
@@ -11,14 +11,18 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar
 
-from torchrl_htse.objectives import DvDLoss
-from torchrl_htse.population import DvDBandit
+from torchrl_htse.experiment import (
+    Evaluation,
+    Population,
+    PopulationConfig,
+    evaluate_population,
+    make_population,
+)
 
-from ._baselines import BaselinePopulation, make_baseline_population
-from ._config import PopulationConfig
-from ._evaluation import Evaluation, evaluate_population
+from ._bandit import DvDBandit
+from ._loss import DvDLoss
 
 #: What "selection" means for DvD-PPO, written to its ``summary.json``.
 DVD_SELECTION = (
@@ -29,6 +33,8 @@ DVD_SELECTION = (
 @dataclass
 class DvDConfig(PopulationConfig):
     """DvD-PPO on top of the population settings (the HTSE paper's baseline setting)."""
+
+    algorithm: ClassVar[str] = "dvd"
 
     dvd_lambda: float = 0.01
     """lambda, weight of -log det(K) (HTSE paper: 0.01, searched over 0.001, 0.01, 0.1, 0.5)"""
@@ -56,21 +62,21 @@ class DvDConfig(PopulationConfig):
             raise ValueError(f"dvd_states must be an int >= 2, got {self.dvd_states!r}")
 
 
-def make_dvd_population(cfg: DvDConfig) -> tuple[BaselinePopulation, DvDLoss]:
+def make_dvd_population(cfg: DvDConfig) -> tuple[Population, DvDLoss]:
     """N fresh PPO agents trained jointly with DvD's term ``-lambda log det(K)`` on every minibatch.
 
-    Returns the population and its :class:`~torchrl_htse.objectives.DvDLoss` (set its ``coef`` to change
+    Returns the population and its :class:`~torchrl_htse.baselines.dvd.DvDLoss` (set its ``coef`` to change
     ``lambda``, see :class:`DvDLambda`); the PPO statistics then include ``loss_diversity``,
     ``log_det`` and ``kernel_mean``.
 
     Examples:
-        >>> from torchrl_htse.trainers import DvDConfig, make_dvd_population
+        >>> from torchrl_htse.baselines.dvd import DvDConfig, make_dvd_population
         >>> population, dvd = make_dvd_population(DvDConfig(num_agents=3, envs_per_agent=2, steps_per_iteration=8))
         >>> dvd.coef, dvd.num_states, population.ppo.extra_loss is dvd
         (0.01, 20, True)
         >>> population.collector.shutdown()
     """
-    population = make_baseline_population(
+    population = make_population(
         cfg, extra_loss=lambda actor: DvDLoss(actor, coef=cfg.dvd_lambda, num_states=cfg.dvd_states)
     )
     return population, population.ppo.extra_loss
@@ -85,7 +91,7 @@ class DvDLambda:
         ...                                          # update, evaluate (or not)
         schedule.update(collector, evaluation)       # bandit feedback: the best agent's return now
 
-    With the bandit (:class:`~torchrl_htse.population.DvDBandit` over ``cfg.lambda_arms``, seeded from
+    With the bandit (:class:`~torchrl_htse.baselines.dvd.DvDBandit` over ``cfg.lambda_arms``, seeded from
     ``cfg.seed``) the feedback is the best deterministic evaluation return after the iteration, as in
     DvD; :meth:`update` reuses the iteration's evaluation when there is one and evaluates otherwise.
     With a fixed ``lambda`` :meth:`update` does nothing.
@@ -97,7 +103,7 @@ class DvDLambda:
         eval_seed: seed of the feedback evaluations (the report's, so that they are the same rollouts).
 
     Examples:
-        >>> from torchrl_htse.trainers import DvDConfig, DvDLambda
+        >>> from torchrl_htse.baselines.dvd import DvDConfig, DvDLambda
         >>> DvDLambda(DvDConfig(dvd_lambda=0.1), eval_seed=1).sample()
         0.1
         >>> DvDLambda(DvDConfig(adaptive_lambda=True), eval_seed=1).sample() in (0.0, 0.5)
@@ -106,6 +112,7 @@ class DvDLambda:
 
     def __init__(self, cfg: DvDConfig, *, eval_seed: int) -> None:
         self.value = float(cfg.dvd_lambda)
+        self.task = cfg.task
         self.eval_seed = eval_seed
         self.bandit = DvDBandit(cfg.lambda_arms, seed=cfg.seed + 5) if cfg.adaptive_lambda else None
 
@@ -118,7 +125,7 @@ class DvDLambda:
         if self.bandit is None:
             return
         if evaluation is None:
-            evaluation = evaluate_population(collector, seed=self.eval_seed)
+            evaluation = evaluate_population(collector, self.task, seed=self.eval_seed)
         self.bandit.update(evaluation.returns.max().item())
 
     def arm_counts(self) -> dict[str, int]:

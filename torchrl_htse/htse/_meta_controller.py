@@ -10,15 +10,11 @@ from typing import Any
 import torch
 from tensordict import TensorDictBase
 
-from torchrl_htse._keys import NEXT, OBSERVATION, POSITION
+from torchrl_htse._keys import MASK, NEXT, OBSERVATION, POSITION
 from torchrl_htse.collectors import PopulationCollector
 from torchrl_htse.dpp import select
 from torchrl_htse.modules import TrajectoryVAE, ZConditionedActor
-
-from ._ppo import PopulationPPO
-from ._stats import rollout_returns
-
-_MASK = ("collector", "mask")
+from torchrl_htse.population import PopulationPPO, rollout_returns
 
 
 def evaluation_states(
@@ -48,9 +44,7 @@ def evaluation_states(
     next_obs = rollout.get((NEXT, observation_key))
     n, t = rollout.batch_size
     mask = (
-        rollout.get(_MASK)
-        if _MASK in rollout.keys(include_nested=True)
-        else torch.ones(n, t, dtype=torch.bool)
+        rollout.get(MASK) if MASK in rollout.keys(include_nested=True) else torch.ones(n, t, dtype=torch.bool)
     )
     steps = mask.sum(-1)  # valid transitions per agent
     if (steps < 1).any():
@@ -111,6 +105,11 @@ class SelectionEvent:
         out["new_z"] = {str(k): v for k, v in self.new_z.items()}
         return out
 
+    @property
+    def scalars(self) -> dict[str, float]:
+        """The ``select/`` columns of ``selections.csv``: the log-determinant of the kept set's kernel."""
+        return {"select/log_det": self.log_det}
+
 
 class MetaController:
     """Initialises, selects and mutates the population of HTSE (paper Sec. III-B, Fig. 2).
@@ -121,6 +120,8 @@ class MetaController:
       (:func:`trajectory_embedding`), keeps ``num_keep`` agents chosen by DPP greedy MAP inference over
       (return, embedding) with :func:`torchrl_htse.dpp.select`, Eq. (6)-(9), and mutates the others: new
       ``z``, actor re-initialised from the z-aligned policy, critic and optimiser state reset.
+    * :meth:`select`: the same from an evaluation the caller made (the
+      :class:`~torchrl_htse.experiment.Selector` protocol, shared with QD-PPO's Pareto selection);
     * :meth:`step`: call once per training iteration; selects every ``interval`` iterations.
 
     Args:
@@ -250,6 +251,11 @@ class MetaController:
         )
         self.events.append(event)
         return event
+
+    def select(self, iteration: int, evaluation: Any) -> SelectionEvent:
+        """:meth:`select_and_mutate` on an evaluation of the current agents (anything with ``rollout`` and
+        ``route_classes``, such as :class:`~torchrl_htse.experiment.Evaluation`)."""
+        return self.select_and_mutate(iteration, evaluation.rollout, evaluation.route_classes)
 
     def step(self, iteration: int) -> SelectionEvent | None:
         """Select and mutate when ``iteration`` (1-based count of finished iterations) is a multiple of ``interval``."""

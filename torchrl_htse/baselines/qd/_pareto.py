@@ -36,7 +36,7 @@ def non_dominated_sort(objectives: torch.Tensor) -> torch.Tensor:
 
     Examples:
         >>> import torch
-        >>> from torchrl_htse.population import non_dominated_sort
+        >>> from torchrl_htse.baselines.qd import non_dominated_sort
         >>> points = torch.tensor([[3.0, 1.0], [1.0, 3.0], [2.0, 2.0], [1.0, 1.0], [0.0, 0.0]])
         >>> non_dominated_sort(points).tolist()
         [0, 0, 0, 1, 2]
@@ -73,7 +73,7 @@ def crowding_distance(objectives: torch.Tensor, fronts: torch.Tensor) -> torch.T
 
     Examples:
         >>> import torch
-        >>> from torchrl_htse.population import crowding_distance
+        >>> from torchrl_htse.baselines.qd import crowding_distance
         >>> points = torch.tensor([[0.0, 4.0], [1.0, 3.0], [3.0, 1.0], [4.0, 0.0]])  # one front
         >>> crowding_distance(points, torch.zeros(4, dtype=torch.long)).tolist()  # (3-0)/4 + (4-1)/4 ...
         [inf, 1.5, 1.5, inf]
@@ -115,7 +115,7 @@ def pareto_order(objectives: torch.Tensor) -> torch.Tensor:
 
     Examples:
         >>> import torch
-        >>> from torchrl_htse.population import pareto_order
+        >>> from torchrl_htse.baselines.qd import pareto_order
         >>> points = torch.tensor([[1.0, 1.0], [3.0, 1.0], [2.0, 2.0], [1.0, 3.0], [0.0, 0.0]])
         >>> pareto_order(points).tolist()  # front 0: extremes 1 and 3, then 2; then 0; then 4
         [1, 3, 2, 0, 4]

@@ -11,25 +11,24 @@ seen so far form the next population, whose halves are drawn afresh.
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field
-from typing import Any
+from typing import Any, ClassVar
 
 import torch
 from tensordict import TensorDictBase
 
 from torchrl_htse._keys import DONE, NEXT, REWARD
-from torchrl_htse.population import (
-    AgentPool,
-    OutcomeArchive,
-    SharedCritic,
-    outcome_novelty_reward,
-    replacement_slots,
-    rollout_outcomes,
+from torchrl_htse.experiment import (
+    Evaluation,
+    Population,
+    PopulationConfig,
+    make_critics,
+    make_population,
+    require_positive_ints,
 )
+from torchrl_htse.population import SharedCritic
 
-from ._baselines import BaselinePopulation, make_baseline_population, task_dims
-from ._config import PopulationConfig, require_positive_ints
-from ._evaluation import Evaluation
-from ._factories import make_critics
+from ._agent_pool import AgentPool, replacement_slots
+from ._archive import OutcomeArchive, outcome_novelty_reward, rollout_outcomes
 
 #: What "selection" means for QD-PPO, written to its ``summary.json``.
 QD_SELECTION = (
@@ -45,6 +44,8 @@ QUALITY, DIVERSITY = 0, 1  #: the groups of QD-PPO's :class:`~torchrl_htse.popul
 @dataclass
 class QDConfig(PopulationConfig):
     """QD-PPO on top of the population settings."""
+
+    algorithm: ClassVar[str] = "qd"
 
     novelty_k: int = 10
     """k, nearest neighbours of the novelty score (novelty search: 10)"""
@@ -77,7 +78,7 @@ def draw_halves(num_agents: int, generator: torch.Generator | None = None) -> to
 
     Examples:
         >>> import torch
-        >>> from torchrl_htse.trainers import draw_halves
+        >>> from torchrl_htse.baselines.qd import draw_halves
         >>> groups = draw_halves(5, torch.Generator().manual_seed(0))
         >>> groups.shape, int((groups == 1).sum())
         (torch.Size([5]), 2)
@@ -89,26 +90,25 @@ def draw_halves(num_agents: int, generator: torch.Generator | None = None) -> to
     return groups
 
 
-def make_qd_population(cfg: QDConfig) -> BaselinePopulation:
+def make_qd_population(cfg: QDConfig) -> Population:
     """N fresh PPO agents valued by two shared critics: a quality critic and a diversity critic.
 
     ``population.ppo.shared_critic`` is a :class:`~torchrl_htse.population.SharedCritic` of two value
-    networks of :func:`~torchrl_htse.trainers.make_critics`'s architecture; its groups, a random half
+    networks of :func:`~torchrl_htse.experiment.make_critics`'s architecture; its groups, a random half
     each (:func:`draw_halves`, seeded from ``cfg.seed``), are :data:`QUALITY` (0) and :data:`DIVERSITY` (1).
 
     Examples:
-        >>> from torchrl_htse.trainers import QDConfig, make_qd_population
+        >>> from torchrl_htse.baselines.qd import QDConfig, make_qd_population
         >>> population = make_qd_population(QDConfig(num_agents=4, envs_per_agent=2, steps_per_iteration=8))
         >>> critic = population.ppo.shared_critic
         >>> critic.num_groups, sorted(critic.groups.tolist())
         (2, [0, 0, 1, 1])
         >>> population.collector.shutdown()
     """
-    observation_dim, _, _ = task_dims(cfg.env)
-    critics = make_critics(2, observation_dim)
+    critics = make_critics(2, cfg.task.dims()["observation"])
     groups = draw_halves(cfg.num_agents, torch.Generator().manual_seed(cfg.seed + 6))
     critic = SharedCritic([critics.agent_module(QUALITY), critics.agent_module(DIVERSITY)], groups)
-    return make_baseline_population(cfg, critic=critic)
+    return make_population(cfg, critic=critic)
 
 
 @dataclass
@@ -144,8 +144,8 @@ class ParetoSelection:
 
     * :meth:`novelty_reward`, before each PPO update: the diversity half's reward becomes the novelty of
       its episodes' final positions (all agents' outcomes join the archive first, see
-      :func:`~torchrl_htse.population.outcome_novelty_reward`);
-    * :meth:`select`, after it: every agent, evaluated, joins the :class:`~torchrl_htse.population.AgentPool`;
+      :func:`~torchrl_htse.baselines.qd.outcome_novelty_reward`);
+    * :meth:`select`, after it: every agent, evaluated, joins the :class:`~torchrl_htse.baselines.qd.AgentPool`;
       the N first in the Pareto order of (return, novelty) become the population (the slots whose agent
       was not selected receive the selected earlier ones, with a fresh optimiser state); the halves are
       drawn afresh.
@@ -158,24 +158,27 @@ class ParetoSelection:
         ValueError: if the population's critic is not a two-group :class:`~torchrl_htse.population.SharedCritic`.
 
     Examples:
-        >>> from torchrl_htse.trainers import ParetoSelection, QDConfig, evaluate_population, make_qd_population
+        >>> from torchrl_htse.baselines.qd import ParetoSelection, QDConfig, make_qd_population
+        >>> from torchrl_htse.experiment import evaluate_population
         >>> cfg = QDConfig(num_agents=4, envs_per_agent=2, steps_per_iteration=8)
         >>> population = make_qd_population(cfg)
         >>> selection = ParetoSelection(cfg, population)
-        >>> event = selection.select(1, evaluate_population(population.collector, seed=1))
+        >>> event = selection.select(1, evaluate_population(population.collector, cfg.task, seed=1))
         >>> sorted(event.selected), event.kept, event.mutated  # nothing seen before: the trained agents stay
         ([0, 1, 2, 3], [0, 1, 2, 3], [])
-        >>> event = selection.select(2, evaluate_population(population.collector, seed=1))
+        >>> event = selection.select(2, evaluate_population(population.collector, cfg.task, seed=1))
         >>> len(event.kept) + len(event.mutated), event.pool_size
         (4, 8)
         >>> population.collector.shutdown()
     """
 
-    def __init__(self, cfg: QDConfig, population: BaselinePopulation) -> None:
+    def __init__(self, cfg: QDConfig, population: Population) -> None:
         critic = population.ppo.shared_critic
         if critic is None or critic.num_groups != 2:
             raise ValueError("population: expected the two shared critics of make_qd_population")
-        _, _, outcome_dim = task_dims(cfg.env)
+        task = cfg.task
+        outcome_dim = task.dims()["behaviour"]
+        self.outcome_key = (NEXT, task.behaviour_key)
         self.population = population
         self.critic = critic
         self.num_agents = cfg.num_agents
@@ -186,7 +189,7 @@ class ParetoSelection:
 
     def novelty_reward(self, batch: TensorDictBase) -> dict[str, float]:
         """Gives the diversity half the novelty reward (in place); returns ``train/`` statistics of the novelty."""
-        novelty = outcome_novelty_reward(batch, self.archive)
+        novelty = outcome_novelty_reward(batch, self.archive, position_key=self.outcome_key)
         diverse = (self.critic.groups == DIVERSITY).view(-1, *[1] * (novelty.dim() - 1))
         batch.set((NEXT, REWARD), torch.where(diverse, novelty, batch.get((NEXT, REWARD))))
         ended = batch.get((NEXT, DONE)).reshape(novelty.shape).bool()
@@ -200,7 +203,9 @@ class ParetoSelection:
         """Adds the evaluated agents to the pool and makes the N first on its Pareto fronts the population."""
         ppo, collector = self.population.ppo, self.population.collector
         current = self.pool.add(
-            ppo.actor_population.params.data, evaluation.returns, rollout_outcomes(evaluation.rollout)[:, 0]
+            ppo.actor_population.params.data,
+            evaluation.returns,
+            rollout_outcomes(evaluation.rollout, position_key=self.outcome_key)[:, 0],
         ).tolist()
         selected = self.pool.select(self.num_agents, self.archive).tolist()
         replacements = replacement_slots(current, selected)

@@ -26,7 +26,7 @@ from tensordict.utils import NestedKey
 from torchrl.objectives import LossModule
 
 from torchrl_htse._keys import ACTION
-from torchrl_htse.collectors import PopulationModule
+from torchrl_htse.modules import find_population_module
 from torchrl_htse.modules._validation import check_non_negative, check_positive, check_positive_int
 
 __all__ = ["DvDLoss", "dvd_kernel", "dvd_log_det"]
@@ -70,7 +70,7 @@ def dvd_kernel(embeddings: torch.Tensor, *, length_scale: float | None = None) -
 
     Examples:
         >>> import torch
-        >>> from torchrl_htse.objectives import dvd_kernel
+        >>> from torchrl_htse.baselines.dvd import dvd_kernel
         >>> x = torch.tensor([[0.0, 0.0], [1.0, 1.0]])  # D = 2: 2 l^2 = 2
         >>> dvd_kernel(x)  # exp(-2 / 2) off the diagonal
         tensor([[1.0000, 0.3679],
@@ -112,7 +112,7 @@ def dvd_log_det(
 
     Examples:
         >>> import torch
-        >>> from torchrl_htse.objectives import dvd_log_det
+        >>> from torchrl_htse.baselines.dvd import dvd_log_det
         >>> x = torch.tensor([[0.0, 0.0], [1.0, 1.0]])
         >>> dvd_log_det(x, jitter=0.0)  # log(1 - exp(-2))
         tensor(-0.1454)
@@ -139,13 +139,13 @@ class DvDLoss(LossModule):
     weighted, TorchRL's convention for ``loss_*`` entries). ``K`` is :func:`dvd_kernel` over the
     agents' behavioural embeddings: agent ``i``'s embedding is its **deterministic action** (the
     distribution's ``deterministic_sample``; for the TanhNormal of
-    :func:`~torchrl_htse.collectors.make_population_actor`, the squashed ``loc``) on each of
+    :func:`~torchrl_htse.modules.make_population_actor`, the squashed ``loc``) on each of
     ``num_states`` states, concatenated. The states are drawn without replacement from the
     tensordict passed in, whatever its batch shape (all its entries are pooled, so a PPO minibatch
     ``[N, B]`` gives states from every agent's recent experience), and every agent is evaluated on
     the same ones. DvD uses 20 states; the HTSE paper sets ``lambda = 0.01`` (searched over
     ``{0.001, 0.01, 0.1, 0.5}``). For DvD's adaptive ``lambda``, set :attr:`coef` from a
-    :class:`~torchrl_htse.population.DvDBandit` every iteration.
+    :class:`~torchrl_htse.baselines.dvd.DvDBandit` every iteration.
 
     The term couples the agents: agent ``i``'s gradient depends on every other agent's actions on the
     shared states. It reaches the actor's stacked parameters only (nothing else is trained). Two
@@ -158,9 +158,9 @@ class DvDLoss(LossModule):
 
     Args:
         actor: the population actor, a :class:`~torchrl.modules.ProbabilisticActor` around a
-            :class:`~torchrl_htse.collectors.PopulationModule` (as
-            :func:`~torchrl_htse.collectors.make_population_actor` builds it), or a
-            :class:`~torchrl_htse.collectors.PopulationModule` of deterministic policies writing the
+            :class:`~torchrl_htse.modules.PopulationModule` (as
+            :func:`~torchrl_htse.modules.make_population_actor` builds it), or a
+            :class:`~torchrl_htse.modules.PopulationModule` of deterministic policies writing the
             ``action`` key (see :meth:`set_keys`).
 
     Keyword Args:
@@ -179,8 +179,8 @@ class DvDLoss(LossModule):
         >>> from tensordict import TensorDict
         >>> from tensordict.nn import NormalParamExtractor, TensorDictModule
         >>> from torchrl.data import Bounded
-        >>> from torchrl_htse.collectors import make_population_actor
-        >>> from torchrl_htse.objectives import DvDLoss
+        >>> from torchrl_htse.modules import make_population_actor
+        >>> from torchrl_htse.baselines.dvd import DvDLoss
         >>> _ = torch.manual_seed(0)
         >>> nets = [TensorDictModule(nn.Sequential(nn.Linear(6, 4), NormalParamExtractor()),
         ...                          ["observation"], ["loc", "scale"]) for _ in range(3)]
@@ -200,7 +200,7 @@ class DvDLoss(LossModule):
         """Keys read by the loss.
 
         Attributes:
-            action: where a deterministic :class:`~torchrl_htse.collectors.PopulationModule` actor
+            action: where a deterministic :class:`~torchrl_htse.modules.PopulationModule` actor
                 writes its action (unused with a probabilistic actor, whose distribution is read).
         """
 
@@ -220,7 +220,7 @@ class DvDLoss(LossModule):
         jitter: float = 1e-6,
         generator: torch.Generator | None = None,
     ) -> None:
-        population = _find_population(actor)
+        population = find_population_module(actor, name="actor")
         super().__init__()
         self.actor = actor
         self.coef = coef
@@ -303,19 +303,3 @@ class DvDLoss(LossModule):
             },
             batch_size=[],
         )
-
-
-def _find_population(actor: object) -> PopulationModule:
-    if isinstance(actor, PopulationModule):
-        return actor
-    found = (
-        [m for m in actor.modules() if isinstance(m, PopulationModule)]
-        if isinstance(actor, torch.nn.Module)
-        else []
-    )
-    if len(found) != 1:
-        raise ValueError(
-            f"actor: expected a PopulationModule or a module containing exactly one (the population's "
-            f"stacked policies), found {len(found)}"
-        )
-    return found[0]

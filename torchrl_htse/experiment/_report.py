@@ -7,17 +7,17 @@ from typing import Any
 
 import torch
 
-from torchrl_htse.envs import NavigationEnv, plot_intersection_speeds, plot_intersection_style
 from torchrl_htse.plotting import (
     plot_best_trajectories,
     plot_population_snapshots,
     plot_reward_curves,
     save_figure,
 )
+from torchrl_htse.tasks import Task
 
 from ._evaluation import Evaluation, evaluate_population
-from ._factories import INTERSECTION_TASK
 from ._run import RecipeRun
+from ._selection import SelectionRecord
 
 
 class PopulationReport:
@@ -29,20 +29,20 @@ class PopulationReport:
     * :meth:`record_selection`: ``selections.json`` (every event so far) and a ``selections.csv`` row,
       with a snapshot of the population's trajectories just before the selection;
     * :meth:`finish`: final evaluation, the figures and ``summary.json``. Every task gets the reward
-      curves with mutations; POINT/MAZE add the best 5 trajectories and the population before the last
-      two selections (drawn on the layout), the intersection the ego's speed against time of the best 5
-      agents (``speeds.png``, paper Fig. 3c) and one picture per driving style found, of the best agent
-      driving it (``style_<name>.png``, Fig. 5). The figures follow the graded task (:attr:`Evaluation.task`).
+      curves with mutations, and the best 5 trajectories and the population before the last two selections
+      (drawn on the task's layout where it has one, :attr:`~torchrl_htse.tasks.Task.draw`); a task with
+      figures of its own (:attr:`~torchrl_htse.tasks.Task.figures`, e.g. the intersection's speeds and
+      driving styles, paper Fig. 3c and 5) draws those instead.
 
     Args:
         run: the recipe run.
-        env: the evaluation environment (POINT/MAZE: its layout; the intersection's may be any wrapper).
+        task: the task the population runs on.
         eval_seed: seed of the evaluation rollouts.
     """
 
-    def __init__(self, run: RecipeRun, env: NavigationEnv | Any, *, eval_seed: int) -> None:
+    def __init__(self, run: RecipeRun, task: Task, *, eval_seed: int) -> None:
         self.run = run
-        self.env = env
+        self.task = task
         self.eval_seed = eval_seed
         self.iterations: list[int] = []
         self.returns: list[torch.Tensor] = []
@@ -55,22 +55,24 @@ class PopulationReport:
         cfg = self.run.cfg
         if not (force or iteration % cfg.eval_interval == 0 or iteration == cfg.iterations):
             return None
-        evaluation = evaluate_population(collector, seed=self.eval_seed)
+        evaluation = evaluate_population(collector, self.task, seed=self.eval_seed)
         self.iterations.append(iteration)
         self.returns.append(evaluation.returns)
         row = {f"eval/{k}": v for k, v in evaluation.metrics.items()}
         row.update({f"eval/return_agent{i}": r for i, r in enumerate(evaluation.returns.tolist())})
         self.run.log(iteration, row, file="eval.csv")
-        self.run.set_postfix(
-            median=f"{evaluation.metrics['median_return']:.1f}",
-            success=f"{evaluation.metrics['success_rate']:.1f}",
-            routes=evaluation.metrics["routes_successful"],
-        )
+        m = evaluation.metrics
+        shown = {"median": f"{m['median_return']:.1f}"}
+        if "success_rate" in m:
+            shown["success"] = f"{m['success_rate']:.1f}"
+        if "routes_successful" in m:
+            shown["routes"] = m["routes_successful"]
+        self.run.set_postfix(**shown)
         return evaluation
 
     def snapshot(self, iteration: int, collector) -> Evaluation:
         """The population's trajectories now (e.g. just before a selection), kept for the figures."""
-        evaluation = evaluate_population(collector, seed=self.eval_seed)
+        evaluation = evaluate_population(collector, self.task, seed=self.eval_seed)
         self.snapshots[iteration] = {
             "positions": evaluation.positions,
             "lengths": evaluation.lengths,
@@ -79,18 +81,22 @@ class PopulationReport:
         return evaluation
 
     def record_selection(
-        self, iteration: int, kept: list[int], mutated: list[int], events: list[dict], **scalars
+        self, event: SelectionRecord, events: list[SelectionRecord], before: Evaluation | None = None
     ) -> None:
-        """Log one selection: every event so far to ``selections.json``, a row to ``selections.csv``."""
-        self.mutations.append((iteration, list(mutated)))
+        """Log one selection: every event so far to ``selections.json``, a row to ``selections.csv``.
+
+        The row holds ``select/kept``, ``select/mutated``, the event's own ``scalars`` and, from the
+        evaluation ``before`` it, the task's own metrics (e.g. the intersection's driving styles).
+        """
+        iteration, mutated = event.iteration, list(event.mutated)
+        self.mutations.append((iteration, mutated))
         if iteration in self.snapshots:
-            self.snapshots[iteration]["mutated"] = list(mutated)
-        self.run.write_json("selections.json", events)
-        self.run.log(
-            iteration,
-            {"select/kept": len(kept), "select/mutated": len(mutated), **scalars},
-            file="selections.csv",
-        )
+            self.snapshots[iteration]["mutated"] = mutated
+        self.run.write_json("selections.json", [e.to_dict() for e in events])
+        row = {"select/kept": len(event.kept), "select/mutated": len(mutated), **event.scalars}
+        if before is not None:
+            row.update({f"select/{k}": before.metrics[k] for k in before.task_metrics})
+        self.run.log(iteration, row, file="selections.csv")
 
     def state_dict(self) -> dict[str, Any]:
         return {
@@ -108,7 +114,7 @@ class PopulationReport:
 
     def finish(self, collector, **extra: Any) -> dict[str, Any]:
         """Final evaluation, figures and ``summary.json``; returns the summary."""
-        final = evaluate_population(collector, seed=self.eval_seed)
+        final = evaluate_population(collector, self.task, seed=self.eval_seed)
         if self.iterations:
             save_figure(
                 plot_reward_curves(
@@ -119,72 +125,52 @@ class PopulationReport:
                 ),
                 self.run.figure_path("reward_curves.png"),
             )
-        if final.task == "intersection":
-            self._intersection_figures(final)
+        if self.task.figures is not None:
+            self.task.figures(final, self.snapshots, self.run.figure_path)
         else:
-            self._navigation_figures(final)
+            self._trajectory_figures(final)
         summary = {
+            "task": self.task.name,
             "final": final.metrics,
             "final_returns": final.returns.tolist(),
-            "routes": [
-                (final.route_names or tuple(self.env.routes))[c] for c in final.route_classes.tolist()
-            ],
+            "routes": None
+            if final.route_classes is None
+            else [final.route_name_of(i) for i in range(len(final.returns))],
             "wall_time_s": time.perf_counter() - self.started,
             "run_dir": str(self.run.path),
             **extra,
         }
         self.run.write_json("summary.json", summary)
-        m = final.metrics
-        collisions = f", collisions {m['collision_rate']:.2f}" if "collision_rate" in m else ""
-        print(
-            f"median return {m['median_return']:.1f}, success {m['success_rate']:.2f}{collisions}, routes {m['routes']} "
-            f"({m['routes_successful']} among successful agents); run directory: {self.run.path}"
-        )
+        print(f"{_final_line(final.metrics)}; run directory: {self.run.path}")
         return summary
 
-    def _navigation_figures(self, final: Evaluation) -> None:
-        layout = self.env.layout
+    def _trajectory_figures(self, final: Evaluation) -> None:
+        background = self.task.draw
         save_figure(
-            plot_best_trajectories(layout, final.positions, final.returns, k=5, lengths=final.lengths),
+            plot_best_trajectories(background, final.positions, final.returns, k=5, lengths=final.lengths),
             self.run.figure_path("best_trajectories.png"),
         )
         if self.snapshots:
             chosen = sorted(self.snapshots)[-2:]
-            panels = {
-                f"before selection at {i} (mutated {self.snapshots[i]['mutated']})": self.snapshots[i][
-                    "positions"
-                ]
-                for i in chosen
-            }
-            lengths = {
-                f"before selection at {i} (mutated {self.snapshots[i]['mutated']})": self.snapshots[i][
-                    "lengths"
-                ]
-                for i in chosen
-            }
+            titles = {i: f"before selection at {i} (mutated {self.snapshots[i]['mutated']})" for i in chosen}
             save_figure(
-                plot_population_snapshots(layout, panels, lengths=lengths),
+                plot_population_snapshots(
+                    background,
+                    {titles[i]: self.snapshots[i]["positions"] for i in chosen},
+                    lengths={titles[i]: self.snapshots[i]["lengths"] for i in chosen},
+                ),
                 self.run.figure_path("selection_snapshots.png"),
             )
 
-    def _intersection_figures(self, final: Evaluation) -> None:
-        dt = INTERSECTION_TASK["step_length"] * INTERSECTION_TASK["frame_skip"]
-        first = final.rollout[:, 0]
-        best = final.returns.argsort(descending=True)[:5].tolist()
-        labels = [
-            f"agent {i}: {final.route_names[final.route_classes[i]]} ({final.returns[i]:.0f})" for i in best
-        ]
-        save_figure(
-            plot_intersection_speeds(first[torch.tensor(best)], dt=dt, labels=labels, title="best agents"),
-            self.run.figure_path("speeds.png"),
-        )
-        for style in final.route_classes.unique().tolist():
-            agents = (final.route_classes == style).nonzero().squeeze(-1)
-            agent = int(agents[final.returns[agents].argmax()])
-            name = final.route_names[style]
-            save_figure(
-                plot_intersection_style(
-                    first[agent], dt=dt, title=f"{name}: agent {agent}, return {final.returns[agent]:.0f}"
-                ),
-                self.run.figure_path(f"style_{name}.png"),
-            )
+
+def _final_line(m: dict[str, float]) -> str:
+    """``median return -52.1, success 0.60, collisions 0.10, routes 2 (2 among successful agents)``: what the task has."""
+    parts = [f"median return {m['median_return']:.1f}"]
+    if "success_rate" in m:
+        parts.append(f"success {m['success_rate']:.2f}")
+    if "collision_rate" in m:
+        parts.append(f"collisions {m['collision_rate']:.2f}")
+    if "routes" in m:
+        among = f" ({m['routes_successful']} among successful agents)" if "routes_successful" in m else ""
+        parts.append(f"routes {m['routes']}{among}")
+    return ", ".join(parts)

@@ -8,7 +8,7 @@ from typing import Any
 import torch
 from tensordict import TensorDictBase
 
-from ._outcome_archive import OutcomeArchive, _check_points
+from ._archive import OutcomeArchive, _check_points
 from ._pareto import pareto_order
 
 __all__ = ["AgentPool", "replacement_slots"]
@@ -20,7 +20,7 @@ class AgentPool:
     After each iteration the current agents are evaluated and added (:meth:`add`); :meth:`select`
     then ranks the whole pool on the objectives ``(return, novelty)`` with :func:`pareto_order` and
     returns the ids of the best ``num``. An agent's return is fixed when it is added; its novelty is
-    recomputed at every selection, as the :func:`~torchrl_htse.population.knn_novelty` of its outcome
+    recomputed at every selection, as the :func:`~torchrl_htse.baselines.qd.knn_novelty` of its outcome
     against the outcome archive as it is then (novelty falls as the archive fills the agent's
     neighbourhood). Each agent keeps the id it was given when added.
 
@@ -35,7 +35,7 @@ class AgentPool:
     Examples:
         >>> import torch
         >>> from tensordict import TensorDict
-        >>> from torchrl_htse.population import AgentPool, OutcomeArchive
+        >>> from torchrl_htse.baselines.qd import AgentPool, OutcomeArchive
         >>> archive = OutcomeArchive(2, k=1)
         >>> archive.add(torch.tensor([[0.0, 0.0], [0.0, 1.0]]))
         >>> pool = AgentPool()
@@ -87,7 +87,7 @@ class AgentPool:
         Args:
             params: the agents' actor parameters, a tensordict of batch size ``[B]`` (e.g.
                 ``population.params.data[agents]`` or a stack of
-                :meth:`~torchrl_htse.collectors.PopulationModule.get_agent`); copied.
+                :meth:`~torchrl_htse.modules.PopulationModule.get_agent`); copied.
             returns: ``[B]`` finite returns (e.g. of a deterministic evaluation rollout).
             outcomes: ``[B, D]`` their outcomes (e.g. the rollout's final positions).
 
@@ -189,7 +189,7 @@ def replacement_slots(current: Sequence[int], selected: Sequence[int]) -> list[t
         ValueError: if the two differ in length or either repeats an id.
 
     Examples:
-        >>> from torchrl_htse.population import replacement_slots
+        >>> from torchrl_htse.baselines.qd import replacement_slots
         >>> replacement_slots(current=[10, 11, 12, 13], selected=[12, 3, 10, 7])
         [(1, 3), (3, 7)]
     """

@@ -5,13 +5,12 @@ from __future__ import annotations
 import torch
 
 from torchrl_htse.data import NoveltySearchPolicy, TrajectoryDataset
+from torchrl_htse.experiment import Population, RecipeRun
 from torchrl_htse.modules import TrajectoryVAE, ZConditionedActor
 from torchrl_htse.objectives import TrajectoryEmbeddingLoss
-from torchrl_htse.population import MetaController
 
 from ._config import HTSEConfig
-from ._factories import Population, make_task_env
-from ._run import RecipeRun
+from ._meta_controller import MetaController
 
 
 def collect_trajectory_dataset(cfg: HTSEConfig, run: RecipeRun) -> TrajectoryDataset:
@@ -20,11 +19,12 @@ def collect_trajectory_dataset(cfg: HTSEConfig, run: RecipeRun) -> TrajectoryDat
     Rolls out :class:`~torchrl_htse.data.NoveltySearchPolicy` on ``cfg.data_envs`` copies of the task until
     ``cfg.data_frames`` frames, logging each step to ``data.csv``.
     """
-    env = make_task_env(cfg.env, cfg.data_envs, seed=cfg.seed + 2)
+    task = cfg.task
+    env = task.build(cfg.data_envs, seed=cfg.seed + 2)
     dataset = TrajectoryDataset(
         window=cfg.window, capacity=cfg.dataset_capacity, batch_size=cfg.embedding_batch
     )
-    policy = NoveltySearchPolicy(env, dataset, rollout_steps=env.max_steps)
+    policy = NoveltySearchPolicy(env, dataset, rollout_steps=task.max_steps)
     frames = 0
     bar = run.progress(0, cfg.data_frames, "1/3 data policy")
     step = 0
@@ -93,13 +93,11 @@ def make_meta_controller(
     z_actor: ZConditionedActor,
     vae: TrajectoryVAE,
     population: Population,
-    *,
-    exploration_scale: float | None = None,
 ) -> MetaController:
     """Stage 3's meta controller over ``population`` with the config's K, M, theta and T (paper Sec. III-B).
 
     Selections evaluate on seed ``cfg.seed + 1`` (the population's evaluation seed) and new codes are drawn
-    from a generator seeded ``cfg.seed + 4``; ``exploration_scale`` is the initial action noise of every
+    from a generator seeded ``cfg.seed + 4``; ``cfg.exploration_scale`` is the initial action noise of every
     new agent (:meth:`~torchrl_htse.modules.ZConditionedActor.clone_with_fixed_z`).
     """
     return MetaController(
@@ -113,5 +111,5 @@ def make_meta_controller(
         window=cfg.window,
         eval_seed=cfg.seed + 1,
         generator=torch.Generator().manual_seed(cfg.seed + 4),
-        exploration_scale=exploration_scale,
+        exploration_scale=cfg.exploration_scale,
     )

@@ -21,7 +21,7 @@ from torchrl.data import Composite, TensorSpec
 from torchrl.modules import ProbabilisticActor, TanhNormal
 
 from torchrl_htse._keys import ACTION, ACTION_LOG_PROB
-from torchrl_htse.modules import ReplayScoredActor, tanh_normal_kwargs
+from torchrl_htse.modules._replay_scored_actor import ReplayScoredActor, tanh_normal_kwargs
 
 __all__ = ["PopulationModule", "make_population_actor"]
 
@@ -326,3 +326,37 @@ def make_population_actor(
         return_log_prob=return_log_prob,
         log_prob_key=log_prob_key,
     )
+
+
+def find_population_module(module: object, *, name: str = "module") -> PopulationModule:
+    """The one :class:`PopulationModule` in ``module`` (``module`` itself if it is one).
+
+    Collectors, learners and losses act on the stacked agents of a population actor or critic; this
+    finds them, and fails naming ``name`` unless there is exactly one.
+
+    Raises:
+        ValueError: if ``module`` is not a module holding exactly one PopulationModule.
+
+    Examples:
+        >>> import torch
+        >>> from torchrl.data import Bounded
+        >>> from tensordict.nn import NormalParamExtractor, TensorDictModule
+        >>> net = lambda: TensorDictModule(nn.Sequential(nn.Linear(6, 4), NormalParamExtractor()),
+        ...                                ["observation"], ["loc", "scale"])
+        >>> actor = make_population_actor([net(), net()], Bounded(-1.0, 1.0, (2,)))
+        >>> find_population_module(actor, name="policy").num_agents
+        2
+    """
+    if isinstance(module, PopulationModule):
+        return module
+    found = (
+        [m for m in module.modules() if isinstance(m, PopulationModule)]
+        if isinstance(module, nn.Module)
+        else []
+    )
+    if len(found) != 1:
+        raise ValueError(
+            f"{name}: expected a PopulationModule or a module containing exactly one (the stacked agents, "
+            f"e.g. from make_population_actor), found {len(found)} in {type(module).__name__}."
+        )
+    return found[0]

@@ -1,0 +1,48 @@
+"""What every population recipe runs on: configs, the population factory, evaluation, the run and its report.
+
+* :class:`PopulationConfig`: the dataclass config every algorithm's extends, with the paper's defaults;
+  :meth:`PopulationConfig.for_task` and :func:`parse_config` put a task's own defaults under it.
+* :func:`make_population`, :class:`Population`: a PPO population on a task (:func:`make_policy_nets`,
+  :func:`make_critics`), whose ``state_dict`` holds everything a resume needs.
+* :func:`evaluate_population`, :func:`grade_rollout`, :class:`Evaluation`: deterministic evaluation graded
+  by what the task has (success, route classes, arena) and what every task has (returns, behaviour).
+* :class:`RecipeRun`: run directory, CSV/wandb logging, progress bar, atomic checkpoints, resume;
+  :class:`RunDirectory`, the folder itself.
+* :class:`PopulationReport`: evaluation rows, selection records, figures and summary.
+* :class:`Selector`, :class:`SelectionRecord`: the protocol of the algorithms that select.
+"""
+
+from __future__ import annotations
+
+from ._config import PopulationConfig, config_from_dict, parse_config, require_positive, require_positive_ints
+from ._evaluation import Evaluation, evaluate_population, grade_rollout
+from ._factories import Population, make_critics, make_policy_nets, make_population
+from ._report import PopulationReport
+from ._run import RecipeRun, rng_state, seed_everything, set_rng_state
+from ._rundir import RunDirectory, atomic_write_bytes, truncate_rows
+from ._selection import SelectionRecord, Selector
+
+__all__ = [
+    "Evaluation",
+    "Population",
+    "PopulationConfig",
+    "PopulationReport",
+    "RecipeRun",
+    "RunDirectory",
+    "SelectionRecord",
+    "Selector",
+    "atomic_write_bytes",
+    "config_from_dict",
+    "evaluate_population",
+    "grade_rollout",
+    "make_critics",
+    "make_policy_nets",
+    "make_population",
+    "parse_config",
+    "require_positive",
+    "require_positive_ints",
+    "rng_state",
+    "seed_everything",
+    "set_rng_state",
+    "truncate_rows",
+]

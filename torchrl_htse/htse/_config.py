@@ -1,0 +1,104 @@
+"""HTSE's configuration: the population settings plus the data policy, embedding model and selection."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import ClassVar
+
+from torchrl_htse.experiment import PopulationConfig, require_positive, require_positive_ints
+
+
+@dataclass
+class HTSEConfig(PopulationConfig):
+    """HTSE on top of the population settings (paper Sec. III, defaults of Sec. IV).
+
+    These are the defaults for any task; a task's own (:attr:`~torchrl_htse.tasks.Task.defaults` under
+    ``"htse"``, e.g. POINT's GAE lambda 1.0) come in through :meth:`for_task` and the recipes' command line.
+    """
+
+    algorithm: ClassVar[str] = "htse"
+
+    data_envs: int = 32
+    """environments of the novelty-seeking data policy"""
+    data_frames: int = 640_000
+    """frames the data policy collects into the trajectory dataset"""
+    window: int = 50
+    """T, steps of a trajectory window of the embedding model (paper: 50 POINT/MAZE, 30 intersection)"""
+    dataset_capacity: int = 20_000
+    """most trajectory windows kept"""
+    embedding_steps: int = 600
+    """gradient steps of the embedding model"""
+    embedding_batch: int = 128
+    """trajectories per embedding-model batch"""
+    embedding_hidden: int = 64
+    """LSTM hidden size of encoder and decoder"""
+    embedding_lr: float = 1e-3
+    """Adam learning rate of the embedding model"""
+    z_dim: int = 8
+    """d, size of the latent code z (paper: 8)"""
+    alpha: float = 2.0
+    """weight of the contrastive term (paper: 2)"""
+    temperature: float = 0.07
+    """lambda, temperature of the contrastive term (paper: 0.07)"""
+    num_keep: int = 5
+    """K, agents kept at each selection (paper: N/2)"""
+    selection_interval: int = 50
+    """M, iterations between selections (paper: 50 POINT, 100 MAZE)"""
+    theta: float = 0.5
+    """DPP quality-diversity trade-off in [0, 1) (paper: 0.5)"""
+    final_iterations: int | None = 0
+    """iterations at the end of the run with no selection: the last population trains for return only
+    (0: select every M iterations up to the end, as the paper does; None: one interval, M)"""
+    exploration_scale: float | None = 1.0
+    """initial action-noise scale (pre-tanh) of every new agent: behaviour cloning fits the mean only;
+    1.0 is the data policy's initial scale; None keeps the cloned head's"""
+
+    def validate(self) -> None:
+        super().validate()
+        require_positive_ints(
+            self, "data_envs", "data_frames", "window", "dataset_capacity", "embedding_steps", "embedding_batch",
+            "embedding_hidden", "z_dim", "num_keep", "selection_interval",
+        )  # fmt: skip
+        if self.embedding_batch < 3:
+            raise ValueError(
+                f"embedding_batch must be >= 3 (the contrastive term needs negatives), got {self.embedding_batch}"
+            )
+        final = self.final_iterations
+        if final is not None and (
+            not isinstance(final, int) or isinstance(final, bool) or not 0 <= final < self.iterations
+        ):
+            raise ValueError(
+                f"final_iterations must be None or an int in [0, iterations - 1] = [0, {self.iterations - 1}], "
+                f"got {final!r}"
+            )
+        if not self.num_keep < self.num_agents:
+            raise ValueError(
+                f"num_keep must be in [1, num_agents - 1] = [1, {self.num_agents - 1}], got {self.num_keep}"
+            )
+        if not 0 <= self.theta < 1:
+            raise ValueError(f"theta must be in [0, 1), got {self.theta!r}")
+        require_positive(self, "alpha", "temperature", "embedding_lr")
+        if self.exploration_scale is not None:
+            require_positive(self, "exploration_scale")
+        max_steps = self.task.max_steps
+        if self.window >= max_steps:
+            raise ValueError(
+                f"window must be < the task's episode length ({max_steps} steps on {self.env!r}): a window holds "
+                f"window + 1 states of one episode, got {self.window}"
+            )
+
+    def selects_after(self, iteration: int) -> bool:
+        """Whether a DPP selection follows ``iteration`` (1-based): every M iterations, never in the final
+        ``final_iterations`` (M if None) nor after the last iteration, so the last population is the one
+        reported.
+
+        Examples:
+            >>> cfg = HTSEConfig(iterations=300, selection_interval=50, final_iterations=100)
+            >>> [i for i in range(1, 301) if cfg.selects_after(i)]
+            [50, 100, 150]
+            >>> cfg = HTSEConfig(iterations=300, selection_interval=50, final_iterations=None)
+            >>> [i for i in range(1, 301) if cfg.selects_after(i)]
+            [50, 100, 150, 200]
+        """
+        final = self.selection_interval if self.final_iterations is None else self.final_iterations
+        return iteration % self.selection_interval == 0 and iteration + final < self.iterations
