@@ -38,37 +38,39 @@ class Config(DvDConfig):
 
 
 def main(cfg: Config) -> dict:
-    run = RecipeRun(cfg, "dvd_ppo")
-    cfg = run.cfg  # the saved config when resuming
-    seed_everything(cfg.seed)
-    torch.set_num_threads(1)  # physics threads and small vmapped networks: one torch thread is fastest
-    resumed = run.resume_state()
+    with RecipeRun(cfg, "dvd_ppo") as run:
+        cfg = run.cfg  # the saved config when resuming
+        seed_everything(cfg.seed)
+        torch.set_num_threads(1)  # physics threads and small vmapped networks: one torch thread is fastest
+        resumed = run.resume_state()
 
-    # 1. N fresh agents; their PPO update carries DvD's term -lambda log det(K)
-    population, dvd = make_dvd_population(cfg)
-    schedule = DvDLambda(cfg, eval_seed=cfg.seed + 1)  # lambda fixed, or DvD's bandit
-    report = PopulationReport(run, cfg.task, eval_seed=cfg.seed + 1)
-    first = run.restore(resumed, population=population, schedule=schedule, report=report)
+        # 1. N fresh agents; their PPO update carries DvD's term -lambda log det(K)
+        population, dvd = make_dvd_population(cfg)
+        schedule = DvDLambda(cfg, eval_seed=cfg.seed + 1)  # lambda fixed, or DvD's bandit
+        report = PopulationReport(run, cfg.task, eval_seed=cfg.seed + 1)
+        first = run.restore(resumed, population=population, schedule=schedule, report=report)
 
-    # 2-3. train all agents jointly with this iteration's lambda; the bandit learns from the best return
-    for iteration, batch in run.iterations(population.collector, first):
-        dvd.coef = schedule.sample()
-        stats = population.ppo.update(batch)
-        population.collector.update_policy_weights_()
-        run.log(
-            iteration,
-            {**{f"train/{k}": v.nanmean().item() for k, v in stats.items()}, "train/dvd_lambda": dvd.coef},
+        # 2-3. train all agents jointly with this iteration's lambda; the bandit learns from the best return
+        for iteration, batch in run.iterations(population.collector, first):
+            dvd.coef = schedule.sample()
+            stats = population.ppo.update(batch)
+            population.collector.update_policy_weights_()
+            run.log(
+                iteration,
+                {
+                    **{f"train/{k}": v.nanmean().item() for k, v in stats.items()},
+                    "train/dvd_lambda": dvd.coef,
+                },
+            )
+            evaluation = report.evaluate(iteration, population.collector)
+            schedule.update(population.collector, evaluation)
+            run.checkpoint(iteration, population=population, schedule=schedule, report=report)
+
+        # 4. no selection: the final population is the one trained from the start
+        summary = report.finish(
+            population.collector, selection=DVD_SELECTION, lambda_arms_played=schedule.arm_counts()
         )
-        evaluation = report.evaluate(iteration, population.collector)
-        schedule.update(population.collector, evaluation)
-        run.checkpoint(iteration, population=population, schedule=schedule, report=report)
-
-    # 4. no selection: the final population is the one trained from the start
-    summary = report.finish(
-        population.collector, selection=DVD_SELECTION, lambda_arms_played=schedule.arm_counts()
-    )
-    population.collector.shutdown()
-    run.close()
+        population.collector.shutdown()
     return summary
 
 

@@ -42,41 +42,45 @@ class Config(HTSEConfig):
 
 
 def main(cfg: HTSEConfig) -> dict:
-    run = RecipeRun(cfg, "htse")
-    cfg = run.cfg  # the saved config when resuming
-    seed_everything(cfg.seed)
-    torch.set_num_threads(1)  # physics threads and small vmapped networks: one torch thread is fastest
-    resumed = run.resume_state()
+    with RecipeRun(cfg, "htse") as run:
+        cfg = run.cfg  # the saved config when resuming
+        seed_everything(cfg.seed)
+        torch.set_num_threads(1)  # physics threads and small vmapped networks: one torch thread is fastest
+        resumed = run.resume_state()
 
-    # 1-2. trajectory data from the novelty-seeking policy, then the embedding model and pi_psi(s, z)
-    vae, z_actor = trajectory_embedding_stage(cfg, run)
+        # 1-2. trajectory data from the novelty-seeking policy, then the embedding model and pi_psi(s, z)
+        vae, z_actor = trajectory_embedding_stage(cfg, run)
 
-    # 3. the population: N agents cloned from the z-aligned policy, each with its own z
-    population = make_population(
-        cfg, [z_actor.clone_with_fixed_z(torch.zeros(cfg.z_dim)).module[0] for _ in range(cfg.num_agents)]
-    )
-    # keeps K by DPP every M iterations (theta, T from cfg) and mutates the rest: new z, fresh critic
-    controller = make_meta_controller(cfg, z_actor, vae, population)
-    report = PopulationReport(run, cfg.task, eval_seed=cfg.seed + 1)
-    first = run.restore(resumed, population=population, controller=controller, report=report)
-    if resumed is None:
-        controller.initialize()  # z_1..z_N ~ N(0, I)
+        # 3. the population: N agents cloned from the z-aligned policy, each with its own z
+        population = make_population(
+            cfg, [z_actor.clone_with_fixed_z(torch.zeros(cfg.z_dim)).module[0] for _ in range(cfg.num_agents)]
+        )
+        # keeps K by DPP every M iterations (theta, T from cfg) and mutates the rest: new z, fresh critic
+        controller = make_meta_controller(cfg, z_actor, vae, population)
+        report = PopulationReport(run, cfg.task, eval_seed=cfg.seed + 1)
+        # z_1..z_N ~ N(0, I) for a new run (and a checkpoint of iteration 0); a resumed one loads its own
+        first = run.restore(
+            resumed,
+            initialize=controller.initialize,
+            population=population,
+            controller=controller,
+            report=report,
+        )
 
-    # 4. train every agent for return; every M iterations select K by DPP and mutate the rest
-    for iteration, batch in run.iterations(population.collector, first):
-        stats = population.ppo.update(batch)
-        population.collector.update_policy_weights_()
-        run.log(iteration, {f"train/{k}": v.nanmean().item() for k, v in stats.items()})
-        if cfg.selects_after(iteration):
-            before = report.snapshot(iteration, population.collector)
-            event = controller.select(iteration, before)
-            report.record_selection(event, controller.events, before)
-        report.evaluate(iteration, population.collector)
-        run.checkpoint(iteration, population=population, controller=controller, report=report)
+        # 4. train every agent for return; every M iterations select K by DPP and mutate the rest
+        for iteration, batch in run.iterations(population.collector, first):
+            stats = population.ppo.update(batch)
+            population.collector.update_policy_weights_()
+            run.log(iteration, {f"train/{k}": v.nanmean().item() for k, v in stats.items()})
+            if cfg.selects_after(iteration):
+                before = report.snapshot(iteration, population.collector)
+                event = controller.select(iteration, before)
+                report.record_selection(event, controller.events, before)
+            report.evaluate(iteration, population.collector)
+            run.checkpoint(iteration, population=population, controller=controller, report=report)
 
-    summary = report.finish(population.collector, selections=len(controller.events))
-    population.collector.shutdown()
-    run.close()
+        summary = report.finish(population.collector, selections=len(controller.events))
+        population.collector.shutdown()
     return summary
 
 

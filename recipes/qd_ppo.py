@@ -38,34 +38,35 @@ class Config(QDConfig):
 
 
 def main(cfg: Config) -> dict:
-    run = RecipeRun(cfg, "qd_ppo")
-    cfg = run.cfg  # the saved config when resuming
-    seed_everything(cfg.seed)
-    torch.set_num_threads(1)  # physics threads and small vmapped networks: one torch thread is fastest
-    resumed = run.resume_state()
+    with RecipeRun(cfg, "qd_ppo") as run:
+        cfg = run.cfg  # the saved config when resuming
+        seed_everything(cfg.seed)
+        torch.set_num_threads(1)  # physics threads and small vmapped networks: one torch thread is fastest
+        resumed = run.resume_state()
 
-    # 1. N fresh agents on two shared critics: quality (task reward) and diversity (novelty reward)
-    population = make_qd_population(cfg)
-    selection = ParetoSelection(cfg, population)  # outcome archive and pool of every agent seen
-    report = PopulationReport(run, cfg.task, eval_seed=cfg.seed + 1)
-    first = run.restore(resumed, population=population, selection=selection, report=report)
+        # 1. N fresh agents on two shared critics: quality (task reward) and diversity (novelty reward)
+        population = make_qd_population(cfg)
+        selection = ParetoSelection(cfg, population)  # outcome archive and pool of every agent seen
+        report = PopulationReport(run, cfg.task, eval_seed=cfg.seed + 1)
+        first = run.restore(resumed, population=population, selection=selection, report=report)
 
-    for iteration, batch in run.iterations(population.collector, first):
-        # 2. the diversity half is rewarded for final positions far from the archive's
-        novelty = selection.novelty_reward(batch)
-        stats = population.ppo.update(batch)
-        population.collector.update_policy_weights_()
-        run.log(iteration, {**{f"train/{k}": v.nanmean().item() for k, v in stats.items()}, **novelty})
-        # 3. Pareto selection over all agents seen on (return, novelty); new halves
-        before = report.snapshot(iteration, population.collector)
-        event = selection.select(iteration, before)
-        report.record_selection(event, selection.events, before)
-        report.evaluate(iteration, population.collector)
-        run.checkpoint(iteration, population=population, selection=selection, report=report)
+        for iteration, batch in run.iterations(population.collector, first):
+            # 2. the diversity half is rewarded for final positions far from the archive's
+            novelty = selection.novelty_reward(batch)
+            stats = population.ppo.update(batch)
+            population.collector.update_policy_weights_()
+            run.log(iteration, {**{f"train/{k}": v.nanmean().item() for k, v in stats.items()}, **novelty})
+            # 3. Pareto selection over all agents seen on (return, novelty); new halves
+            before = report.snapshot(iteration, population.collector)
+            event = selection.select(iteration, before)
+            report.record_selection(event, selection.events, before)
+            report.evaluate(iteration, population.collector)
+            run.checkpoint(iteration, population=population, selection=selection, report=report)
 
-    summary = report.finish(population.collector, selection=QD_SELECTION, selections=len(selection.events))
-    population.collector.shutdown()
-    run.close()
+        summary = report.finish(
+            population.collector, selection=QD_SELECTION, selections=len(selection.events)
+        )
+        population.collector.shutdown()
     return summary
 
 

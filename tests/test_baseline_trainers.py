@@ -249,3 +249,15 @@ def test_pareto_selection_keeps_a_novel_agent_over_a_better_one():
     assert 2 in event.kept and 2 not in event.mutated
     assert max(event.novelty) == pytest.approx(5.0)
     population.collector.shutdown()
+
+
+def test_the_learners_return_counts_episodes_that_began_in_an_earlier_batch():
+    """POINT's episodes (200 steps) span two 100-step batches: without RewardSum every return was NaN."""
+    cfg = PopulationConfig(**{**SMALL, "steps_per_iteration": 100})
+    population = make_population(cfg)
+    batches = iter(population.collector)
+    first = population.ppo.update(next(batches))["return"]
+    second = population.ppo.update(next(batches))["return"]
+    population.collector.shutdown()
+    assert first.isnan().all(), "no episode has ended after 100 of 200 steps"
+    assert torch.isfinite(second).all() and (second < 0).all(), second

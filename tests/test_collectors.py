@@ -431,3 +431,38 @@ def test_throughput_benchmark_smoke_run(tmp_path):
     rows = json.loads(output.read_text())["rows"]
     assert [row["num_agents"] for row in rows] == [1, 2]
     assert all(row["population_collector"] > 0 and row["ppo_epoch_vectorised_s"] > 0 for row in rows)
+
+
+def test_a_finite_collector_loop_keeps_the_callers_thread_count():
+    """TorchRL raises torch's thread count when its worker processes or a ParallelEnv close; an embedding fit
+    after a collector loop then ran 10-20 times slower. The caller's setting is kept."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        actor, _ = make_actor()
+        collector = PopulationCollector(
+            make_point_env(),
+            actor,
+            frames_per_batch=N * E * 2,
+            total_frames=N * E * 4,
+            eval_env=functools.partial(
+                ParallelEnv, N, functools.partial(make_point_env, 1), mp_start_method="spawn"
+            ),
+        )
+        assert len(list(collector)) == 2
+        assert torch.get_num_threads() == 1, "after the loop"
+        collector.evaluate(5)  # starts the ParallelEnv, which shutdown closes
+        collector.shutdown()
+        assert torch.get_num_threads() == 1, "after shutdown"
+    finally:
+        torch.set_num_threads(before)
+
+
+def test_a_shut_down_collector_says_so_when_iterated():
+    actor, _ = make_actor()
+    collector = PopulationCollector(
+        make_point_env(), actor, frames_per_batch=N * E, eval_env=make_point_env((N, 1))
+    )
+    collector.shutdown()
+    with pytest.raises(RuntimeError, match="shut down"):
+        next(iter(collector))

@@ -533,7 +533,8 @@ NAN, INF = float("nan"), float("inf")
         (select, (Q, E, 2), {"theta": -0.1}, r"theta must be a float in \[0, 1\)"),
         (select, (Q, E, 2), {"theta": NAN}, r"theta must be a float in \[0, 1\)"),
         (select, (Q, E, 2), {"eps": -1.0}, "eps must be"),
-        (select, (Q, E, 2), {"quality_scale": "rank"}, "mode must be one of"),
+        (select, (Q, E, 2), {"quality_scale": "rank"}, "select: quality_scale must be one of"),
+        (select, (torch.zeros(0), torch.zeros(0, 3), 1), {}, "select: the candidate set is empty"),
         (select, (torch.zeros(3), E, 2), {}, "quality must have shape"),
         (select, (torch.zeros(4, 1), E, 2), {}, "quality must have shape"),
         (select, (Q, torch.randn(4), 2), {}, "embedding must have at least 2 dims"),
@@ -575,3 +576,11 @@ def test_cuda_matches_cpu(dtype: torch.dtype) -> None:
     quality, embedding = random_set(40, 6, seed=0, dtype=dtype)
     out = select(quality.cuda(), embedding.cuda(), 10)
     assert torch.equal(out.index.cpu(), select(quality, embedding, 10).index)
+
+
+def test_huge_qualities_still_count():
+    """Returns of 1e20 overflowed the float32 variance, and the quality term vanished from the kernel."""
+    quality = torch.tensor([1e20, 2e20, 3e20, 4e20])
+    embedding = torch.eye(4)  # equally diverse: quality alone decides
+    assert select(quality, embedding, 2, theta=0.9).index.tolist() == [3, 2]
+    torch.testing.assert_close(scale_quality(quality), scale_quality(quality.double()).float())

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import importlib.util
 import pathlib
+import warnings
 
 import pytest
 import torch
@@ -255,3 +256,24 @@ def test_replay_buffer_example_runs_and_trades_reward_for_coverage() -> None:
     assert diverse["coverage"] > max(random["coverage"], top_k["coverage"])
     assert balanced["mean_reward"] > random["mean_reward"]
     assert balanced["coverage"] > top_k["coverage"]
+
+
+def test_dpp_modules_say_how_many_picks_were_diverse_and_warn_once():
+    """3-d embeddings cannot give 32 diverse picks: the rest is filled by quality, and the user is told."""
+    torch.manual_seed(0)
+    td = TensorDict(embedding=torch.randn(64, 3), quality=torch.randn(64), batch_size=[64])
+    for module in (DPPSelect(32), DPPSubsample(32)):
+        with pytest.warns(UserWarning, match=r"only 3 of the 32 were chosen for diversity"):
+            module(td.clone())
+        assert int(module.num_greedy) == 3
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            module(td.clone())  # once per module
+    wide = TensorDict(embedding=torch.randn(64, 40), quality=torch.randn(64), batch_size=[64])
+    module = DPPSelect(32)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        module(wide)
+    assert int(module.num_greedy) == 32
+    with pytest.raises(TypeError):
+        DPPSubsample(16, invert=True)  # invert is the replay buffer's option (append_transform), not ours

@@ -319,3 +319,18 @@ def test_simulation_state_continues_mid_episode_and_refuses_another_batch():
     torch.testing.assert_close(play(), first, rtol=0, atol=0)
     with pytest.raises(ValueError, match="copies"):
         PointEnv(3, seed=0).load_simulation_state(saved)
+
+
+def test_point_env_refuses_what_would_go_silently_wrong():
+    env = PointEnv(2, seed=0)
+    td = env.fake_tensordict().set("action", torch.zeros(2, 2))
+    with pytest.raises(RuntimeError, match="before reset"):
+        env.step(td)  # it would start from MuJoCo's default state
+    td = env.reset().set("action", torch.zeros(2, 2))
+    env.close()
+    with pytest.raises(RuntimeError, match="closed"):
+        env.step(td)
+    with pytest.raises(ValueError, match="device must be 'cpu'"):
+        PointEnv(2, device="cuda")
+    with pytest.raises(ValueError, match="seed must be None or an int >= 0"):
+        PointEnv(2, seed=-1)

@@ -485,3 +485,11 @@ def test_figures_of_a_rollout():
     assert len(distance_axes.lines) == 1 + 2, "the ego and each crossing car"
     with pytest.raises(ValueError, match="trajectory"):
         plot_intersection_style(td)
+
+
+def test_step_after_close_says_closed():
+    env = IntersectionEnv(1, seed=0)
+    td = env.reset().set("action", torch.zeros(1, 1))
+    env.close()
+    with pytest.raises(RuntimeError, match="closed"):
+        env.step(td)

@@ -176,3 +176,24 @@ def test_evaluation_states_pads_after_the_episode():
     assert lengths.tolist() == [6, 3]
     assert states[0, :, 0].tolist() == [0, 1, 2, 3, 4, 5]
     assert states[1, :, 0].tolist() == [5, 6, 7, 7, 7, 7]
+
+
+def test_selections_evaluate_for_the_given_steps_and_follow_the_selector_protocol():
+    from torchrl_htse.experiment import SelectionRecord, Selector, evaluate_population
+    from torchrl_htse.tasks import POINT
+
+    controller = build()
+    controller.eval_steps = 30  # a rollout of 30 of POINT's 200 steps
+    controller.initialize()
+    rollout, returns = controller.evaluate()
+    assert rollout.shape == (N, 1, 30) and returns.shape == (N,)
+    assert isinstance(controller, Selector)
+    event = controller.select(5, evaluate_population(controller.collector, POINT, seed=controller.eval_seed))
+    assert isinstance(event, SelectionRecord) and event.iteration == 5 and len(event.kept) == 2
+    assert event.scalars == {"select/log_det": event.log_det}
+    with pytest.raises(ValueError, match="eval_steps"):
+        MetaController(
+            controller.z_actor, controller.vae, controller.collector, controller.ppo, num_keep=2, interval=3,
+            eval_steps=0,
+        )  # fmt: skip
+    controller.collector.shutdown()

@@ -428,3 +428,11 @@ def test_fixed_z_clone_with_exploration_scale_keeps_the_mean_and_sets_a_constant
     assert any(p.requires_grad for p in quiet.parameters()), "the scale stays trainable"
     with pytest.raises(ValueError, match="exploration_scale"):
         actor.clone_with_fixed_z(z, exploration_scale=0.0)
+
+
+def test_z_actor_names_which_input_has_the_wrong_size():
+    actor = ZConditionedActor(6, 2, z_dim=8)
+    with pytest.raises(ValueError, match="observation must have 6 features"):
+        actor(TensorDict(observation=torch.zeros(3, 5), z=torch.zeros(3, 8), batch_size=[3]))
+    with pytest.raises(ValueError, match="z must have 8 entries"):
+        actor(TensorDict(observation=torch.zeros(3, 6), z=torch.zeros(3, 7), batch_size=[3]))

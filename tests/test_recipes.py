@@ -86,7 +86,10 @@ def test_htse_point_runs_end_to_end_and_resumes(tmp_path):
         "reward_curves.png",
         "selection_snapshots.png",
     }
-    assert {p.name for p in (run / "checkpoints").iterdir()} == {"embedding_model.pt", "last.pt"}
+    assert {p.name for p in (run / "checkpoints").iterdir()} == {
+        "embedding_model.pt", "embedding_model.pt.sha256", "last.pt", "last.pt.sha256", "last.pt.prev",
+        "last.pt.prev.sha256",
+    }, "each checkpoint with its hash, and the previous good one"  # fmt: skip
     selections = json.loads((run / "selections.json").read_text())
     # the recipe's default leaves the last interval without selection: none after iteration 4 of 5
     assert [s["iteration"] for s in selections] == [2]

@@ -1,4 +1,4 @@
-"""Tests of the run directory and the figures (torchrl_htse.rundir, torchrl_htse.plotting)."""
+"""Tests of the run directory and the figures (torchrl_htse.experiment.RunDirectory, torchrl_htse.plotting)."""
 
 from __future__ import annotations
 
@@ -48,7 +48,9 @@ def test_checkpoint_round_trip_is_atomic(tmp_path):
     run.save_checkpoint({"w": torch.arange(3), "iteration": 7})
     state = run.load_checkpoint()
     assert state["iteration"] == 7 and state["w"].tolist() == [0, 1, 2]
-    assert [p.name for p in run.checkpoints.iterdir()] == ["last.pt"], "no temporary file is left behind"
+    assert sorted(p.name for p in run.checkpoints.iterdir()) == ["last.pt", "last.pt.sha256"], (
+        "the checkpoint and its hash; no temporary file is left behind"
+    )
 
 
 def test_atomic_write_keeps_old_file_when_writing_fails(tmp_path, monkeypatch):

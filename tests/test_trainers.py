@@ -42,6 +42,7 @@ from torchrl_htse.tasks import POINT
         ("window", 200),  # POINT's episodes are 200 steps
         ("max_steps", 10),  # a gym:<id> option on a registered task
         ("gym_kwargs", '{"a": 1}'),
+        ("seed", -1),
     ],
 )
 def test_config_validation_names_the_field(field, value):
@@ -129,7 +130,7 @@ def test_meta_controller_takes_the_config_settings():
     )
     controller = make_meta_controller(cfg, z_actor, vae, population)
     assert (controller.num_keep, controller.interval, controller.theta, controller.window) == (2, 3, 0.3, 10)
-    assert controller.eval_seed == 8 and controller.exploration_scale == 0.5
+    assert controller.eval_seed == 8 and controller.exploration_scale == 0.5 and controller.eval_steps == 200
     assert controller.ppo is population.ppo and controller.collector is population.collector
     expected = torch.randn(4, cfg.z_dim, generator=torch.Generator().manual_seed(11))
     assert torch.equal(controller.sample_z(4), expected), "codes drawn from a generator seeded seed + 4"

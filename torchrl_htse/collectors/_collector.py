@@ -19,6 +19,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from torchrl_htse._keys import AGENT, MASK, TRAJ_IDS
 from torchrl_htse.modules._population import find_population_module
+from torchrl_htse.modules._validation import check_positive_int
 
 from ._env import as_population_env, population_env_factory, static_max_steps
 
@@ -137,11 +138,7 @@ class PopulationCollector(BaseCollector):
         if not isinstance(num_workers, int) or isinstance(num_workers, bool) or num_workers < 1:
             raise ValueError(f"num_workers: expected None or a positive integer, got {num_workers!r}.")
         self.num_workers = num_workers
-        if eval_steps is not None and (
-            isinstance(eval_steps, bool) or not isinstance(eval_steps, int) or eval_steps < 1
-        ):
-            raise ValueError(f"eval_steps: expected None or a positive integer, got {eval_steps!r}.")
-        self.eval_steps = eval_steps
+        self.eval_steps = None if eval_steps is None else check_positive_int("eval_steps", eval_steps)
         for name in ("split_trajs", "cat_results", "create_env_kwargs", "policy_factory"):
             if name in collector_kwargs:
                 raise ValueError(
@@ -246,6 +243,8 @@ class PopulationCollector(BaseCollector):
         the caller's setting (one thread beside the physics, see above) is restored here, so work after
         the loop (e.g. fitting a model) does not slow down.
         """
+        if self.closed:
+            raise RuntimeError("PopulationCollector: it was shut down; make a new one to collect again")
         threads = torch.get_num_threads()
         try:
             for data in self._collector:
@@ -346,13 +345,13 @@ class PopulationCollector(BaseCollector):
         if self.closed:
             return
         self.closed = True
-        threads = torch.get_num_threads()
+        threads = torch.get_num_threads()  # TorchRL raises it when workers or a ParallelEnv close
         self._collector.shutdown(timeout=timeout, close_env=close_env, raise_on_error=raise_on_error)
-        torch.set_num_threads(threads)
         if close_env:
             for env in self._owned_envs:
                 if not env.is_closed:
                     env.close()
+        torch.set_num_threads(threads)
 
     def __repr__(self) -> str:
         return (

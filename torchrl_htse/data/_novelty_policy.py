@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import torch
@@ -179,6 +180,12 @@ class NoveltySearchPolicy:
         rewarded = len(self.dataset) > 0 or self.within_batch
         with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
             rollout = self.env.rollout(self.rollout_steps, self.actor, break_when_any_done=False)
+        for key in (OBSERVATION, self.position_key):
+            if not rollout.get(key).isfinite().all():
+                raise ValueError(
+                    f"data policy: the environment gave NaN or inf in {key!r}; the dataset and everything "
+                    "learnt from it would be NaN"
+                )
         reward, novelty = self.novelty_reward(rollout)
         rollout.set((NEXT, REWARD), reward)
         added = self.dataset.extend(rollout)
@@ -211,4 +218,9 @@ class NoveltySearchPolicy:
                 for key in totals:
                     totals[key] += out[key].mean().item()
                 updates += 1
-        return {key: value / updates for key, value in totals.items()}
+        stats = {key: value / updates for key, value in totals.items()}
+        if not all(math.isfinite(v) for v in stats.values()):
+            raise ValueError(
+                f"data policy: its PPO loss became NaN or inf ({stats}); nothing after it can be trusted"
+            )
+        return stats

@@ -76,21 +76,28 @@ def scale_quality(quality: torch.Tensor, mode: QualityScale = "standardize") -> 
         >>> scale_quality(q, "minmax")
         tensor([0.0000, 0.5000, 1.0000])
     """
-    if mode not in _QUALITY_SCALES:
-        raise ValueError(f"scale_quality: mode must be one of {_QUALITY_SCALES}, got {mode!r}")
+    check_quality_scale("scale_quality", "mode", mode)
     if quality.ndim < 1:
         raise ValueError(f"scale_quality: quality must have at least 1 dim, got shape {tuple(quality.shape)}")
     if not quality.is_floating_point():
         quality = quality.to(torch.get_default_dtype())
     if mode == "none" or quality.shape[-1] == 0:
         return quality
+    # in float64: the variance of float32 returns above ~1e19 overflows, and the qualities would be lost
+    wide = quality.to(torch.float64)
     if mode == "standardize":
-        centred = quality - quality.mean(dim=-1, keepdim=True)
+        centred = wide - wide.mean(dim=-1, keepdim=True)
         spread = centred.square().mean(dim=-1, keepdim=True).sqrt()
     else:
-        centred = quality - quality.amin(dim=-1, keepdim=True)
-        spread = quality.amax(dim=-1, keepdim=True) - quality.amin(dim=-1, keepdim=True)
-    return centred / torch.where(spread > 0, spread, torch.ones_like(spread))
+        centred = wide - wide.amin(dim=-1, keepdim=True)
+        spread = wide.amax(dim=-1, keepdim=True) - wide.amin(dim=-1, keepdim=True)
+    return (centred / torch.where(spread > 0, spread, torch.ones_like(spread))).to(quality.dtype)
+
+
+def check_quality_scale(fn: str, name: str, value: object) -> None:
+    """Raises ``ValueError`` naming ``name`` unless ``value`` is one of :data:`_QUALITY_SCALES`."""
+    if value not in _QUALITY_SCALES:
+        raise ValueError(f"{fn}: {name} must be one of {_QUALITY_SCALES}, got {value!r}")
 
 
 def normalize_embedding(embedding: torch.Tensor) -> torch.Tensor:
@@ -165,6 +172,7 @@ def quality_diversity_kernel(
     fn = "quality_diversity_kernel"
     _check_pair(fn, quality, embedding)
     beta = theta_to_beta(check_theta(fn, theta))
+    check_quality_scale(fn, "quality_scale", quality_scale)
     dtype = compute_dtype(embedding)
     r = scale_quality(quality.to(dtype), quality_scale)
     unit = normalize_embedding(embedding.to(dtype))
@@ -226,6 +234,7 @@ def quality_diversity_log_det(
     if index.numel() and (index.min() < 0 or index.max() >= n):
         raise ValueError(f"{fn}: index entries must be in [0, N - 1] = [0, {n - 1}]")
     index = index.long()
+    check_quality_scale(fn, "quality_scale", quality_scale)
     dtype = compute_dtype(embedding)
     r = scale_quality(quality.to(dtype), quality_scale)
     unit = normalize_embedding(embedding.to(dtype))

@@ -12,6 +12,7 @@ from torchrl_htse.dpp._greedy import greedy_core
 from torchrl_htse.dpp._kernel import (
     QualityScale,
     _check_pair,
+    check_quality_scale,
     normalize_embedding,
     scale_quality,
     theta_to_beta,
@@ -101,7 +102,12 @@ def select(
     fn = "select"
     _check_pair(fn, quality, embedding)
     n = quality.shape[-1]
+    if n == 0:
+        raise ValueError(
+            f"{fn}: the candidate set is empty (quality has shape {tuple(quality.shape)}); select needs N >= 1"
+        )
     k = check_int(fn, "k", k, 1, n)
+    check_quality_scale(fn, "quality_scale", quality_scale)
     beta = theta_to_beta(check_theta(fn, theta))
     dtype = compute_dtype(embedding)
     eps = SELECT_EPS[dtype] if eps is None else check_eps(fn, eps)

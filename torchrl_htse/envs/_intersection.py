@@ -372,12 +372,14 @@ class IntersectionEnv(EnvBase):
 
     def close(self, *, raise_if_closed: bool = True) -> None:
         """Release SUMO (always, even after a SUMO error) and close the env. A later reset starts SUMO again."""
+        self._closed = True
         self._release()
         super().close(raise_if_closed=raise_if_closed)
 
     # -- reset --------------------------------------------------------------------------------------------
     def _reset(self, tensordict: TensorDictBase | None, **kwargs) -> TensorDictBase:
         fresh = not self.started
+        self._closed = False
         self._start()
         mask = None if tensordict is None else tensordict.get("_reset", None)
         if mask is None or fresh:  # a fresh simulation has no vehicles yet: every copy needs its reset
@@ -441,6 +443,10 @@ class IntersectionEnv(EnvBase):
     # -- step ---------------------------------------------------------------------------------------------
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         if not self.started:
+            if getattr(self, "_closed", False):
+                raise RuntimeError(
+                    "IntersectionEnv.step: the environment is closed (its SUMO simulation released)"
+                )
             raise RuntimeError(
                 "IntersectionEnv.step was called before reset(); SUMO starts at the first reset"
             )

@@ -81,6 +81,13 @@ class NavigationEnv(EnvBase):
         device: torch.device | str = "cpu",
     ) -> None:
         batch_size = _batch_shape(num_envs)
+        if torch.device(device).type != "cpu":
+            raise ValueError(
+                f"device must be 'cpu': the point-mass physics runs in MuJoCo on the CPU (move the batch to "
+                f"{device!r} after the env, e.g. with a DeviceCastTransform), got {device!r}"
+            )
+        if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int) or seed < 0):
+            raise ValueError(f"seed must be None or an int >= 0, got {seed!r}")
         super().__init__(device=device, batch_size=batch_size)
         self.layout = layout
         self.terminate_on_goal = bool(terminate_on_goal)
@@ -89,6 +96,8 @@ class NavigationEnv(EnvBase):
             layout, self._num, frame_skip=frame_skip, max_speed=max_speed, reward=reward, nthread=nthread
         )
         self._make_specs()
+        self._was_reset = False  # stepping before the first reset would start from MuJoCo's default state
+        self._closed = False
         if seed is None:
             seed = int(torch.randint(0, 2**31 - 1, ()).item())
         self.set_seed(seed)
@@ -147,6 +156,7 @@ class NavigationEnv(EnvBase):
         else:
             flat_mask = mask.reshape(self._num).cpu().numpy()
         self.simulator.reset(flat_mask, self._rng)
+        self._was_reset = True
         zeros = torch.zeros((*self.batch_size, 1), dtype=torch.bool, device=self.device)
         return TensorDict(
             {**self._observation(), K.DONE: zeros, K.TERMINATED: zeros.clone(), K.TRUNCATED: zeros.clone()},
@@ -155,11 +165,24 @@ class NavigationEnv(EnvBase):
         )
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        if self._closed:
+            raise RuntimeError(f"{type(self).__name__}.step: the environment is closed; make a new one")
+        if not self._was_reset:
+            raise RuntimeError(
+                f"{type(self).__name__}.step was called before reset(): call env.reset() first"
+            )
         action = tensordict.get(K.ACTION)
         if action.shape != (*self.batch_size, 2):
             raise ValueError(f"action must have shape {(*self.batch_size, 2)}, got {tuple(action.shape)}")
+        actions = action.detach().reshape(self._num, 2).cpu().numpy()
+        if not np.isfinite(actions).all():  # MuJoCo would zero both controls with only a warning
+            bad = np.flatnonzero(~np.isfinite(actions).all(-1))
+            raise ValueError(
+                f"action must be finite; got NaN or inf in {len(bad)} of {self._num} envs (flat indices "
+                f"{bad[:8].tolist()}): a policy with non-finite weights or inputs?"
+            )
         sim = self.simulator
-        sim.step(action.detach().reshape(self._num, 2).cpu().numpy())
+        sim.step(actions)
         reward = sim.reward().astype(np.float32)
         terminated = sim.reached_goal() if self.terminate_on_goal else np.zeros(self._num, dtype=bool)
         truncated = sim.truncated() & ~terminated
@@ -198,11 +221,15 @@ class NavigationEnv(EnvBase):
         """Restore what :meth:`simulation_state` returned."""
         self.simulator.set_state(state)
         self._rng.bit_generator.state = state["start_generator"]
+        self._was_reset = True  # the batch goes on mid-episode
 
     def _set_seed(self, seed: int | None) -> None:
+        if seed is not None and seed < 0:
+            raise ValueError(f"seed must be None or an int >= 0, got {seed!r}")
         self._rng = np.random.default_rng(seed)
 
     def close(self, *, raise_if_closed: bool = True) -> None:
+        self._closed = True
         if getattr(self, "simulator", None) is not None:
             self.simulator.close()
         super().close(raise_if_closed=raise_if_closed)

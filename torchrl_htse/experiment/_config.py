@@ -15,6 +15,7 @@ from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any, ClassVar, TypeVar
 
+from torchrl_htse.population import PPO_DEFAULTS
 from torchrl_htse.tasks import Task, resolve_task
 
 C = TypeVar("C", bound="PopulationConfig")
@@ -77,15 +78,15 @@ class PopulationConfig:
     """environment steps per environment per PPO iteration"""
     iterations: int = 300
     """PPO iterations of the population"""
-    lr: float = 3e-4
+    lr: float = PPO_DEFAULTS.lr
     """Adam learning rate (paper: 3e-4)"""
-    minibatch_size: int = 128
+    minibatch_size: int = PPO_DEFAULTS.minibatch_size
     """PPO minibatch, samples per agent (paper: 128)"""
-    gamma: float = 0.99
+    gamma: float = PPO_DEFAULTS.gamma
     """discount (paper: 0.99)"""
-    gae_lambda: float = 0.95
+    gae_lambda: float = PPO_DEFAULTS.lmbda
     """GAE lambda: how far advantages lean on sampled returns (1) rather than the critic (0)"""
-    ppo_epochs: int = 4
+    ppo_epochs: int = PPO_DEFAULTS.num_epochs
     """PPO epochs per iteration"""
     eval_interval: int = 10
     """iterations between deterministic evaluations of all agents"""
@@ -118,6 +119,8 @@ class PopulationConfig:
             raise ValueError(f"gamma must be in [0, 1], got {self.gamma!r}")
         if not 0 <= self.gae_lambda <= 1:
             raise ValueError(f"gae_lambda must be in [0, 1], got {self.gae_lambda!r}")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
+            raise ValueError(f"seed must be an int >= 0, got {self.seed!r}")
         if self.wandb_mode not in ("offline", "online", "disabled"):
             raise ValueError(f"wandb_mode must be offline, online or disabled, got {self.wandb_mode!r}")
 

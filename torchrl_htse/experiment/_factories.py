@@ -9,7 +9,7 @@ from functools import partial
 import torch
 from tensordict.nn import NormalParamExtractor, TensorDictModule, TensorDictModuleBase
 from torch import nn
-from torchrl.envs import RewardSum, TransformedEnv
+from torchrl.envs import RewardSum
 from torchrl.modules import MLP, ValueOperator
 
 from torchrl_htse.collectors import PopulationCollector
@@ -158,7 +158,7 @@ def make_population(
         raise ValueError(f"nets must hold num_agents = {cfg.num_agents} networks, got {n}")
     task = cfg.task
     # RewardSum: episodes that began in an earlier batch count in full in the learner's ``return`` statistic
-    env = TransformedEnv(task.build((n, cfg.envs_per_agent), seed=cfg.seed), RewardSum())
+    env = task.build((n, cfg.envs_per_agent), seed=cfg.seed).append_transform(RewardSum())
     actor = make_population_actor(nets, env.action_spec_unbatched)
     if critic is None:
         critic = make_critics(n, env.observation_spec["observation"].shape[-1])

@@ -3,10 +3,9 @@
 from __future__ import annotations
 
 import dataclasses
-import json
 import os
 import random
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -15,7 +14,7 @@ import torch
 from tqdm import tqdm
 
 from ._config import PopulationConfig, config_from_dict
-from ._rundir import RunDirectory, truncate_rows
+from ._rundir import RunDirectory, read_json, truncate_rows
 
 CHECKPOINT = "last.pt"
 
@@ -48,7 +47,10 @@ class RecipeRun:
       dropped, so curves do not repeat;
     * :meth:`log` appends to ``metrics.csv`` (training) or ``eval.csv`` (evaluations), and to wandb with
       ``cfg.wandb`` (offline unless ``cfg.wandb_mode`` says otherwise);
-    * :meth:`save` writes the checkpoint atomically.
+    * :meth:`save` writes the checkpoint atomically, with its hash; :meth:`restore` also writes one at the
+      start of the population stage, so that a run killed anywhere resumes exactly;
+    * used as a context manager (``with RecipeRun(cfg, "htse") as run:``) it closes its loggers at the end,
+      and an error that stops the run says in which stage and at which iteration, and what to resume from.
 
     Args:
         cfg: the recipe's configuration.
@@ -60,7 +62,11 @@ class RecipeRun:
             path = Path(cfg.resume)
             if not (path / "config.json").exists():
                 raise ValueError(f"resume must be a run directory holding config.json, got {str(path)!r}")
-            saved = json.loads((path / "config.json").read_text())
+            saved = read_json(path / "config.json")
+            if not isinstance(saved, dict):
+                raise ValueError(
+                    f"{path / 'config.json'} must hold a JSON object, got {type(saved).__name__}"
+                )
             saved["resume"] = str(path)
             saved["progress"] = cfg.progress
             cfg = config_from_dict(type(cfg), saved)
@@ -74,6 +80,23 @@ class RecipeRun:
         self.name = name
         self._wandb = None
         self._bar: tqdm | None = None
+        self.stage = "setup"  #: the stage running now (the progress bar's name), for error messages
+        self.step = 0  #: the last iteration (or step) logged
+
+    def __enter__(self) -> RecipeRun:
+        return self
+
+    def __exit__(self, kind, error, traceback) -> None:
+        self.close()
+        if error is not None and hasattr(error, "add_note") and not isinstance(error, KeyboardInterrupt):
+            last = self.checkpoints_note()
+            error.add_note(f"run {self.path}: stopped in stage '{self.stage}' after step {self.step}; {last}")
+
+    def checkpoints_note(self) -> str:
+        """What a user can resume from now."""
+        if (self.dir.checkpoints / CHECKPOINT).exists():
+            return f"its last checkpoint is kept: --resume {self.path}"
+        return f"no population checkpoint yet: --resume {self.path} starts from the last finished stage"
 
     @property
     def path(self) -> Path:
@@ -81,15 +104,23 @@ class RecipeRun:
 
     # -- checkpoints ---------------------------------------------------------------------------------
     def resume_state(self) -> dict[str, Any] | None:
-        """The last checkpoint when resuming (rows logged after it are dropped), else None."""
+        """The last checkpoint when resuming, else None.
+
+        Rows of the population's CSVs logged after it are dropped, so curves do not repeat: all of them when
+        there is no checkpoint (the population stage then starts again from its beginning).
+        """
         if self.cfg.resume is None:
             return None
         state = self.dir.load_checkpoint(CHECKPOINT)
-        if state is None:
-            return None
-        for file in ("metrics.csv", "eval.csv", "selections.csv"):
-            truncate_rows(self.path / file, "iteration", state["iteration"])
+        self.discard_rows(
+            "metrics.csv", "eval.csv", "selections.csv", after=0 if state is None else state["iteration"]
+        )
         return state
+
+    def discard_rows(self, *files: str, after: int = 0) -> None:
+        """Drop the rows of ``files`` logged after step ``after`` (all of them for 0): a stage that runs again."""
+        for file in files:
+            truncate_rows(self.path / file, "iteration", after)
 
     def save(self, state: dict[str, Any]) -> Path:
         """Write the checkpoint (``checkpoints/last.pt``) atomically, with the global RNG states."""
@@ -108,6 +139,7 @@ class RecipeRun:
         """One CSV row (``iteration`` first) and, with wandb, the same scalars at step ``iteration``."""
         row = {"iteration": iteration, **{k: float(v) for k, v in metrics.items()}}
         self.dir.log(row, file=file)
+        self.step = iteration
         if self.cfg.wandb:
             self._wandb_run().log(metrics, step=iteration)
 
@@ -121,7 +153,7 @@ class RecipeRun:
                 name=self.path.name,
                 dir=str(self.path),
                 mode=self.cfg.wandb_mode,
-                config=json.loads((self.path / "config.json").read_text()),
+                config=read_json(self.path / "config.json"),
                 resume="allow",
                 id=self.path.name.replace(".", "-"),
             )
@@ -139,9 +171,19 @@ class RecipeRun:
             return None
         return self.save({"iteration": iteration, **{k: v.state_dict() for k, v in parts.items()}})
 
-    def restore(self, state: dict[str, Any] | None, **parts: Any) -> int:
-        """Load ``parts`` from a checkpoint of :meth:`checkpoint` and the RNG states; returns its iteration (0 without one)."""
+    def restore(
+        self, state: dict[str, Any] | None, *, initialize: Callable[[], Any] | None = None, **parts: Any
+    ) -> int:
+        """Load ``parts`` from a checkpoint of :meth:`checkpoint` and the RNG states; returns its iteration.
+
+        Without a checkpoint the population stage starts: ``initialize()`` runs (e.g. the meta controller
+        drawing every agent's ``z``) and a checkpoint of iteration 0 is written, so a run killed before its
+        first periodic checkpoint resumes exactly; returns 0.
+        """
         if state is None:
+            if initialize is not None:
+                initialize()
+            self.checkpoint(0, force=True, **parts)
             return 0
         for name, part in parts.items():
             part.load_state_dict(state[name])
@@ -150,7 +192,8 @@ class RecipeRun:
 
     # -- progress ------------------------------------------------------------------------------------
     def progress(self, start: int, total: int, desc: str) -> tqdm:
-        """A progress bar over ``start..total`` (silent with ``cfg.progress=False``)."""
+        """A progress bar over ``start..total`` (silent with ``cfg.progress=False``); ``desc`` names the stage."""
+        self.stage = desc
         self._bar = tqdm(
             total=total, initial=start, desc=desc, disable=not self.cfg.progress, dynamic_ncols=True
         )

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import hashlib
 import io
 import json
 import os
@@ -75,13 +76,20 @@ class RunDirectory:
 
     def __init__(self, root: str | Path, name: str, *, exact_name: bool = False) -> None:
         root = Path(root)
-        self.path = root / (name if exact_name else f"{name}-{time.strftime('%Y%m%d-%H%M%S')}")
-        suffix = 1
-        base = self.path
-        while not exact_name and self.path.exists():
-            self.path = base.with_name(f"{base.name}-{suffix}")
-            suffix += 1
-        self.path.mkdir(parents=True, exist_ok=True)
+        if exact_name:
+            self.path = root / name
+            self.path.mkdir(parents=True, exist_ok=True)
+        else:
+            root.mkdir(parents=True, exist_ok=True)
+            base = root / f"{name}-{time.strftime('%Y%m%d-%H%M%S')}"
+            self.path, suffix = base, 1
+            while True:  # mkdir is atomic: of two processes asking for one name, one gets a suffix
+                try:
+                    self.path.mkdir()
+                    break
+                except FileExistsError:
+                    self.path = base.with_name(f"{base.name}-{suffix}")
+                    suffix += 1
         self.checkpoints = self.path / "checkpoints"
         self.figures = self.path / "figures"
         self._fields: dict[str, list[str] | None] = {}
@@ -121,20 +129,96 @@ class RunDirectory:
             csv.DictWriter(f, fieldnames=header).writerow(row)
 
     def save_checkpoint(self, state: Mapping[str, Any], name: str = "last.pt") -> Path:
-        """``torch.save`` a state dict atomically to ``checkpoints/name``."""
+        """``torch.save`` a state dict atomically to ``checkpoints/name``, with its SHA-256 beside it.
+
+        The previous checkpoint of that name, if it checks out, is kept as ``<name>.prev`` (with its hash)
+        until the new one and its hash are written, so a crash at any point leaves one good checkpoint.
+        """
         buffer = io.BytesIO()
         torch.save(dict(state), buffer)
-        return atomic_write_bytes(self.checkpoints / name, buffer.getvalue())
+        data = buffer.getvalue()
+        path = self.checkpoints / name
+        if path.exists() and _digest_file(path) == _read_digest(path):
+            previous = path.with_name(f"{name}.prev")
+            os.replace(_hash_path(path), _hash_path(previous))
+            os.replace(path, previous)
+        atomic_write_bytes(path, data)
+        atomic_write_bytes(_hash_path(path), hashlib.sha256(data).hexdigest().encode())
+        return path
 
     def load_checkpoint(self, name: str = "last.pt") -> dict[str, Any] | None:
-        """The checkpoint saved under ``name``, or None if there is none."""
+        """The checkpoint saved under ``name``, or None if there is none.
+
+        Raises:
+            ValueError: naming the file, if it does not match the hash written with it or cannot be read,
+                and saying which earlier checkpoint there is to fall back to.
+        """
         path = self.checkpoints / name
-        return torch.load(path, weights_only=False) if path.exists() else None
+        if not path.exists():
+            return None
+        expected = _read_digest(path)
+        if expected is not None and _digest_file(path) != expected:
+            raise ValueError(
+                f"checkpoint {path} does not match its hash {_hash_path(path).name}: {self._fallback(name)}"
+            )
+        try:
+            return torch.load(path, weights_only=False)
+        except Exception as error:  # a truncated or foreign file: torch says it in its own words
+            raise ValueError(
+                f"checkpoint {path} cannot be read ({type(error).__name__}: {error}); {self._fallback(name)}"
+            ) from error
+
+    def _fallback(self, name: str) -> str:
+        previous = self.checkpoints / f"{name}.prev"
+        if previous.exists() and _digest_file(previous) == _read_digest(previous):
+            return (
+                f"the previous checkpoint {previous} checks out: move it (and {_hash_path(previous).name}) over "
+                f"{name} to resume from it, or start a new run"
+            )
+        return "there is no earlier checkpoint to fall back to: start a new run"
 
     def figure_path(self, name: str) -> Path:
         """Where a figure called ``name`` goes (``figures/name``)."""
         self.figures.mkdir(exist_ok=True)
         return self.figures / name
+
+
+def _hash_path(path: Path) -> Path:
+    return path.with_name(f"{path.name}.sha256")
+
+
+def _digest_file(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def _read_digest(path: Path) -> str | None:
+    """The hash written beside ``path``, or None for a file saved before hashes were written."""
+    hashed = _hash_path(path)
+    return hashed.read_text().strip() if hashed.exists() else None
+
+
+def read_json(path: str | Path) -> Any:
+    """``json.loads`` of a run-directory file, failing with the file's path when it is missing or malformed.
+
+    Examples:
+        >>> import tempfile
+        >>> p = Path(tempfile.mkdtemp()) / "config.json"
+        >>> _ = p.write_text('{"seed": 0')  # cut short
+        >>> try:
+        ...     read_json(p)
+        ... except ValueError as error:
+        ...     print(str(error).split(" (")[0].endswith("config.json is not valid JSON"))
+        True
+    """
+    path = Path(path)
+    try:
+        return json.loads(path.read_text())
+    except FileNotFoundError:
+        raise ValueError(f"{path} does not exist") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as error:
+        raise ValueError(
+            f"{path} is not valid JSON ({error}); it may have been cut short: restore it or start a new run"
+        ) from None
 
 
 def truncate_rows(path: str | Path, column: str, max_value: float) -> int:

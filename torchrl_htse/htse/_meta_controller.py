@@ -14,6 +14,7 @@ from torchrl_htse._keys import MASK, NEXT, OBSERVATION, POSITION
 from torchrl_htse.collectors import PopulationCollector
 from torchrl_htse.dpp import select
 from torchrl_htse.modules import TrajectoryVAE, ZConditionedActor
+from torchrl_htse.modules._validation import check_positive_int
 from torchrl_htse.population import PopulationPPO, rollout_returns
 
 
@@ -137,6 +138,8 @@ class MetaController:
         window: the VAE's window ``T`` (paper: 50).
         route_class: optional map from positions ``[N, T, 2]`` to route classes, recorded in the events.
         eval_seed: seed of the evaluation rollouts (the same starts at every selection).
+        eval_steps: the most steps of those rollouts; ``None`` leaves it to the collector (its
+            ``eval_steps``, else the evaluation env's ``max_steps``).
         generator: random generator of the ``z`` samples.
         exploration_scale: initial action-noise scale of every (re)initialised agent, see
             :meth:`ZConditionedActor.clone_with_fixed_z`; ``None`` keeps the cloned head's scale.
@@ -155,6 +158,7 @@ class MetaController:
         window: int = 50,
         route_class: Callable[[torch.Tensor], torch.Tensor] | None = None,
         eval_seed: int = 0,
+        eval_steps: int | None = None,
         generator: torch.Generator | None = None,
         exploration_scale: float | None = None,
     ) -> None:
@@ -178,6 +182,7 @@ class MetaController:
         self.window = window
         self.route_class = route_class
         self.eval_seed = eval_seed
+        self.eval_steps = None if eval_steps is None else check_positive_int("eval_steps", eval_steps)
         self.generator = generator if generator is not None else torch.Generator().manual_seed(0)
         self.exploration_scale = exploration_scale
         self.z = torch.zeros(n, z_actor.z_dim)
@@ -205,7 +210,7 @@ class MetaController:
 
     def evaluate(self) -> tuple[TensorDictBase, torch.Tensor]:
         """Deterministic rollout of every agent and its return ``[N]``."""
-        rollout = self.collector.evaluate(seed=self.eval_seed)
+        rollout = self.collector.evaluate(self.eval_steps, seed=self.eval_seed)
         return rollout, rollout_returns(rollout)[:, 0]
 
     def select_and_mutate(

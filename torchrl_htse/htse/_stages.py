@@ -5,9 +5,10 @@ from __future__ import annotations
 import torch
 
 from torchrl_htse.data import NoveltySearchPolicy, TrajectoryDataset
-from torchrl_htse.experiment import Population, RecipeRun
+from torchrl_htse.experiment import Population, RecipeRun, rng_state, set_rng_state
 from torchrl_htse.modules import TrajectoryVAE, ZConditionedActor
 from torchrl_htse.objectives import TrajectoryEmbeddingLoss
+from torchrl_htse.population import NonFiniteError
 
 from ._config import HTSEConfig
 from ._meta_controller import MetaController
@@ -60,6 +61,12 @@ def fit_embedding_model(
         out = loss(dataset.sample(cfg.embedding_batch))
         terms = {k: out[k] for k in out.keys() if k.startswith("loss_")}
         total = sum(terms.values())
+        if not torch.isfinite(total):
+            raise NonFiniteError(
+                f"embedding model: the loss is NaN or inf at step {step} "
+                f"({ {k: v.item() for k, v in terms.items()} }); a NaN in the trajectory data, or embedding_lr too large?",
+                [],
+            )
         optimizer.zero_grad()
         total.backward()
         torch.nn.utils.clip_grad_norm_(loss.parameters(), 10.0)
@@ -77,14 +84,18 @@ def fit_embedding_model(
 def trajectory_embedding_stage(cfg: HTSEConfig, run: RecipeRun) -> tuple[TrajectoryVAE, ZConditionedActor]:
     """Stages 1-2 once per run: the dataset and the embedding model, saved as ``checkpoints/embedding_model.pt``.
 
-    A resumed run whose embedding model is saved loads it instead of collecting and fitting again.
+    A resumed run whose embedding model is saved loads it (and the random state that followed it) instead
+    of collecting and fitting again; one killed before that does both again, dropping their old rows.
     """
     stage = run.load_stage("embedding_model")
     if stage is not None:
+        if "rng" in stage:  # the random state the population stage started from in the unbroken run
+            set_rng_state(stage["rng"])
         return stage["vae"], stage["z_actor"]
+    run.discard_rows("data.csv", "embedding.csv")  # a run killed in these stages does them again
     dataset = collect_trajectory_dataset(cfg, run)
     vae, z_actor = fit_embedding_model(cfg, dataset, run)
-    run.save_stage("embedding_model", {"vae": vae, "z_actor": z_actor})
+    run.save_stage("embedding_model", {"vae": vae, "z_actor": z_actor, "rng": rng_state()})
     return vae, z_actor
 
 
@@ -96,7 +107,8 @@ def make_meta_controller(
 ) -> MetaController:
     """Stage 3's meta controller over ``population`` with the config's K, M, theta and T (paper Sec. III-B).
 
-    Selections evaluate on seed ``cfg.seed + 1`` (the population's evaluation seed) and new codes are drawn
+    Selections evaluate on seed ``cfg.seed + 1`` (the population's evaluation seed) for the task's ``max_steps``,
+    and new codes are drawn
     from a generator seeded ``cfg.seed + 4``; ``cfg.exploration_scale`` is the initial action noise of every
     new agent (:meth:`~torchrl_htse.modules.ZConditionedActor.clone_with_fixed_z`).
     """
@@ -110,6 +122,7 @@ def make_meta_controller(
         theta=cfg.theta,
         window=cfg.window,
         eval_seed=cfg.seed + 1,
+        eval_steps=cfg.task.max_steps,
         generator=torch.Generator().manual_seed(cfg.seed + 4),
         exploration_scale=cfg.exploration_scale,
     )

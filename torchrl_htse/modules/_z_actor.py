@@ -38,8 +38,18 @@ class _ZConditionedNet(nn.Module):
             activation_class=activation_class,
         )
         self.extractor = NormalParamExtractor()
+        self.observation_dim, self.z_dim = observation_dim, z_dim
 
     def forward(self, observation: torch.Tensor, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        if observation.shape[-1] != self.observation_dim:
+            raise ValueError(
+                f"observation must have {self.observation_dim} features (the policy's observation_dim), got "
+                f"shape {tuple(observation.shape)}"
+            )
+        if z.shape[-1] != self.z_dim:
+            raise ValueError(
+                f"z must have {self.z_dim} entries (the policy's z_dim), got shape {tuple(z.shape)}"
+            )
         return self.extractor(self.mlp(observation, z))
 
 

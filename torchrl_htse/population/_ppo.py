@@ -15,7 +15,7 @@ agents), and a :class:`SharedCritic` instead of per-agent critics (QD-PPO's grou
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any
+from typing import Any, NamedTuple
 
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -31,7 +31,34 @@ from ._optim import PopulationAdam, clip_grad_norm_per_agent
 from ._shared_critic import SharedCritic
 from ._stats import episode_returns
 
-__all__ = ["PopulationPPO"]
+__all__ = ["PPO_DEFAULTS", "NonFiniteError", "PPODefaults", "PopulationPPO"]
+
+
+class NonFiniteError(ValueError):
+    """A NaN or inf where learning needs finite numbers: in a batch, a loss or the agents' parameters.
+
+    Attributes:
+        agents: the agents it concerns.
+    """
+
+    def __init__(self, message: str, agents: list[int]) -> None:
+        super().__init__(message)
+        self.agents = agents
+
+
+class PPODefaults(NamedTuple):
+    """PPO's settings here: the paper's (lr, minibatch, gamma) and the ones every recipe was measured with."""
+
+    lr: float = 3e-4
+    minibatch_size: int = 128
+    num_epochs: int = 4
+    gamma: float = 0.99
+    lmbda: float = 0.95
+
+
+#: The one place PPO's defaults are set: :class:`PopulationPPO`'s arguments and the recipes' config
+#: (:class:`~torchrl_htse.experiment.PopulationConfig`) both default to these.
+PPO_DEFAULTS = PPODefaults()
 
 #: Names of the statistics :meth:`PopulationPPO.update` reports itself (an extra loss may not reuse them).
 _STAT_KEYS = frozenset(
@@ -134,11 +161,11 @@ class PopulationPPO(nn.Module):
         actor: TensorDictModuleBase,
         critic: TensorDictModuleBase,
         *,
-        lr: float = 3e-4,
-        minibatch_size: int = 128,
-        num_epochs: int = 10,
-        gamma: float = 0.99,
-        lmbda: float = 0.95,
+        lr: float = PPO_DEFAULTS.lr,
+        minibatch_size: int = PPO_DEFAULTS.minibatch_size,
+        num_epochs: int = PPO_DEFAULTS.num_epochs,
+        gamma: float = PPO_DEFAULTS.gamma,
+        lmbda: float = PPO_DEFAULTS.lmbda,
         clip_epsilon: float = 0.2,
         entropy_coeff: float = 0.0,
         critic_coeff: float = 0.5,
@@ -269,6 +296,7 @@ class PopulationPPO(nn.Module):
         """
         self._check_batch(data)
         n = self.num_agents
+        self._check_finite_inputs(data)
         if data._has_names():
             data.names = None
         with torch.no_grad():
@@ -322,6 +350,7 @@ class PopulationPPO(nn.Module):
                         sums[k] += per_agent[k].detach()
                 sums["grad_norm"] += norms
                 steps += 1
+        self._check_finite_result(sums)
         self.num_updates += 1
         stats = {k: v / steps for k, v in sums.items()}
         stats.update({k: (v / steps).expand(n).clone() for k, v in extra_sums.items()})
@@ -330,6 +359,34 @@ class PopulationPPO(nn.Module):
         stats["return"] = episode_returns(data)
         stats["reward"] = data.get((NEXT, REWARD)).reshape(n, -1).mean(-1).detach()
         return TensorDict(stats, batch_size=[n])
+
+    def _check_finite_inputs(self, data: TensorDictBase) -> None:
+        n = self.num_agents
+        for key in (*self.actor_population.in_keys, (NEXT, REWARD)):
+            value = data.get(key, None)
+            if value is None or not value.is_floating_point():
+                continue
+            finite = value.reshape(n, -1).isfinite().all(-1)
+            if not finite.all():
+                agents = (~finite).nonzero().squeeze(-1).tolist()
+                raise NonFiniteError(
+                    f"data: {key!r} holds NaN or inf for agents {agents}: the environment or the policy gave "
+                    "non-finite numbers; nothing was updated",
+                    agents,
+                )
+
+    def _check_finite_result(self, sums: dict[str, torch.Tensor]) -> None:
+        """After the update: every agent's losses and parameters are finite (one reduction per tensor)."""
+        n = self.num_agents
+        losses = sum(sums[k] for k in ("loss_objective", "loss_critic", "loss_entropy")).isfinite()
+        params = torch.stack([p.detach().reshape(n, -1).isfinite().all(-1) for p in self._params]).all(0)
+        if not (losses & params).all():
+            agents = (~(losses & params)).nonzero().squeeze(-1).tolist()
+            raise NonFiniteError(
+                f"the PPO update made the loss or the parameters of agents {agents} NaN or inf (a learning "
+                f"rate too large, or exploding gradients?)",
+                agents,
+            )
 
     def _extra_terms(self, minibatch: TensorDictBase) -> dict[str, torch.Tensor]:
         """The extra loss's scalar entries: ``loss_*`` ones are trained on, the others only reported."""
