@@ -237,3 +237,13 @@ def test_the_learner_refuses_a_nan_batch_and_reports_a_nan_update():
     with pytest.raises(NonFiniteError, match="NaN or inf"):
         population.ppo.update(batch)
     population.collector.shutdown()
+
+
+def test_a_deleted_checkpoint_restarts_the_population_stage_without_duplicate_rows(tmp_path, capsys):
+    run = RecipeRun(HTSEConfig(runs=tmp_path, progress=False), "htse")
+    for i in (1, 2, 3):
+        run.log(i, {"train/x": i})
+    again = RecipeRun(HTSEConfig(resume=run.path, progress=False), "htse")
+    assert again.resume_state() is None
+    assert "last.pt is missing" in capsys.readouterr().out
+    assert (run.path / "metrics.csv").read_text().splitlines() == ["iteration,train/x"]

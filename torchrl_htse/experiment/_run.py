@@ -112,6 +112,10 @@ class RecipeRun:
         if self.cfg.resume is None:
             return None
         state = self.dir.load_checkpoint(CHECKPOINT)
+        if state is None and (self.path / "metrics.csv").exists():
+            print(
+                f"{self.dir.checkpoints / CHECKPOINT} is missing: the population stage starts again from iteration 0"
+            )
         self.discard_rows(
             "metrics.csv", "eval.csv", "selections.csv", after=0 if state is None else state["iteration"]
         )

@@ -112,8 +112,9 @@ def serial_batch(
 ) -> EnvBase:
     """A batch of shape ``(B,)`` or ``(N, E)`` of one-env factories, as nested :class:`~torchrl.envs.SerialEnv`.
 
-    The layout that survives partial resets (measured with TorchRL 0.15: gymnasium's vector envs through
-    ``GymWrapper`` fail at the first done). For a :attr:`Task.make_env` of any single-env factory.
+    It survives partial resets (gymnasium's vector envs through ``GymWrapper`` fail at the first done), and on
+    2 cores it steps PointMaze as fast as a flat batch or two worker processes (docs: your own environment).
+    For a :attr:`Task.make_env` of any single-env factory.
 
     Examples:
         >>> from torchrl.envs import GymEnv
