@@ -133,6 +133,9 @@ def test_a_flipped_byte_in_a_checkpoint_is_refused_naming_the_file(tmp_path):
     with pytest.raises(ValueError, match=r"last\.pt does not match its hash.*last\.pt\.prev checks out"):
         run_dir.load_checkpoint()
     run_dir.save_checkpoint({"iteration": 3}, "embedding_model.pt")
+    flip_byte(run_dir.checkpoints / "embedding_model.pt", at=0.9)
+    with pytest.raises(ValueError, match=r"embedding_model\.pt does not match its hash"):
+        run_dir.load_checkpoint("embedding_model.pt")
     (run_dir.checkpoints / "embedding_model.pt").write_bytes(b"PK\x03\x04 cut short")
     (
         run_dir.checkpoints / "embedding_model.pt.sha256"
