@@ -30,6 +30,7 @@ import torch
 
 from torchrl_htse.baselines.dvd import DVD_SELECTION, DvDConfig, DvDLambda, make_dvd_population
 from torchrl_htse.experiment import PopulationReport, RecipeRun, parse_config, seed_everything
+from torchrl_htse.zoo import export_population
 
 
 @dataclass
@@ -69,6 +70,15 @@ def main(cfg: Config) -> dict:
         # 4. no selection: the final population is the one trained from the start
         summary = report.finish(
             population.collector, selection=DVD_SELECTION, lambda_arms_played=schedule.arm_counts()
+        )
+        # the policies this run found, loadable without it: torchrl_htse.zoo.load_population
+        export_population(
+            population,
+            run.path / "zoo.pt",
+            task=cfg.task,
+            evaluation=report.final,
+            eval_seed=cfg.seed + 1,
+            z=None,
         )
         population.collector.shutdown()
     return summary

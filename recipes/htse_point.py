@@ -34,6 +34,7 @@ from torchrl_htse.experiment import (
     seed_everything,
 )
 from torchrl_htse.htse import HTSEConfig, make_meta_controller, trajectory_embedding_stage
+from torchrl_htse.zoo import export_population
 
 
 @dataclass
@@ -80,6 +81,15 @@ def main(cfg: HTSEConfig) -> dict:
             run.checkpoint(iteration, population=population, controller=controller, report=report)
 
         summary = report.finish(population.collector, selections=len(controller.events))
+        # the policies this run found, loadable without it: torchrl_htse.zoo.load_population
+        export_population(
+            population,
+            run.path / "zoo.pt",
+            task=cfg.task,
+            evaluation=report.final,
+            eval_seed=cfg.seed + 1,
+            z=controller.z,
+        )
         population.collector.shutdown()
     return summary
 

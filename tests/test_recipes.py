@@ -40,6 +40,35 @@ def test_recipe_help_lists_fields():
     assert result.returncode == 0 and "--random-walkers" in result.stdout
 
 
+#: in a fresh process: load a zoo, replay every agent deterministically on the recorded seed, print both returns
+REPLAY = """
+import json, sys
+from torchrl_htse.collectors import PopulationCollector
+from torchrl_htse.experiment import evaluate_population
+from torchrl_htse.zoo import load_population
+zoo = load_population(sys.argv[1])
+task, n = zoo.task, len(zoo.agents)
+collector = PopulationCollector(task.build((n, 1)), zoo.population_actor(), frames_per_batch=n,
+                                eval_env=task.build((n, 1), zoo.eval_seed), eval_steps=task.max_steps)
+replayed = evaluate_population(collector, task, seed=zoo.eval_seed).returns.tolist()
+one = zoo.agents[0].actor(task.build((1, 1), 0).reset())["action"].shape
+print(json.dumps({"recorded": [a.return_ for a in zoo.agents], "replayed": replayed, "one": list(one),
+                  "routes": [a.route for a in zoo.agents], "z": zoo.agents[0].z is not None}))
+"""
+
+
+def assert_zoo_replays(zoo: Path, final_returns: list[float]) -> dict:
+    result = subprocess.run(
+        [sys.executable, "-c", REPLAY, str(zoo)], capture_output=True, text=True, timeout=300, check=False
+    )
+    assert result.returncode == 0, result.stderr[-3000:]
+    out = json.loads(result.stdout.strip().splitlines()[-1])
+    assert out["recorded"] == final_returns, "the zoo records the run's final evaluation"
+    assert out["replayed"] == out["recorded"], "a deterministic rollout of each loaded agent gives its return"
+    assert out["one"] == [1, 1, 2] and all(isinstance(r, str) for r in out["routes"])
+    return out
+
+
 TINY_HTSE = [
     "--data-frames",
     "6400",
@@ -96,6 +125,14 @@ def test_htse_point_runs_end_to_end_and_resumes(tmp_path):
     assert all(len(s["kept"]) == 2 and len(s["mutated"]) == 2 for s in selections)
     summary = json.loads((run / "summary.json").read_text())
     assert set(summary["final"]) >= {"median_return", "success_rate", "routes", "qd_score", "vendi_score"}
+    assert_zoo_replays(run / "zoo.pt", summary["final_returns"])
+    # the same zoo rebuilt from the last checkpoint by the command line
+    result = subprocess.run(
+        [sys.executable, "-m", "torchrl_htse.zoo", "export", str(run), "--out", str(tmp_path / "rebuilt.pt")],
+        capture_output=True, text=True, timeout=300, check=False, cwd=ROOT,
+    )  # fmt: skip
+    assert result.returncode == 0, result.stderr[-3000:]
+    assert_zoo_replays(tmp_path / "rebuilt.pt", summary["final_returns"])
 
     # resume with a longer budget: training goes on from iteration 5, the earlier stages are not redone
     config = json.loads((run / "config.json").read_text())
@@ -151,7 +188,7 @@ def test_dvd_ppo_runs_end_to_end_and_resumes(tmp_path):
     assert result.returncode == 0, result.stderr[-3000:]
     (run,) = tmp_path.iterdir()
     assert run.name.startswith("dvd_ppo_point-")
-    for name in ["config.json", "metrics.csv", "eval.csv", "summary.json", "checkpoints/last.pt"]:
+    for name in ["config.json", "metrics.csv", "eval.csv", "summary.json", "checkpoints/last.pt", "zoo.pt"]:
         assert (run / name).exists(), name
     assert {p.name for p in (run / "figures").iterdir()} == {"best_trajectories.png", "reward_curves.png"}
     header = (run / "metrics.csv").read_text().splitlines()[0].split(",")

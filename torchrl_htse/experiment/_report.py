@@ -49,6 +49,7 @@ class PopulationReport:
         self.snapshots: dict[int, dict[str, Any]] = {}
         self.mutations: list[tuple[int, list[int]]] = []
         self.started = time.perf_counter()
+        self.final: Evaluation | None = None  #: the final evaluation, once :meth:`finish` has run
 
     def evaluate(self, iteration: int, collector, *, force: bool = False) -> Evaluation | None:
         """Evaluate and log when ``iteration`` is due (or ``force``); returns the evaluation or None."""
@@ -114,7 +115,7 @@ class PopulationReport:
 
     def finish(self, collector, **extra: Any) -> dict[str, Any]:
         """Final evaluation, figures and ``summary.json``; returns the summary."""
-        final = evaluate_population(collector, self.task, seed=self.eval_seed)
+        final = self.final = evaluate_population(collector, self.task, seed=self.eval_seed)
         if self.iterations:
             save_figure(
                 plot_reward_curves(

@@ -1,0 +1,257 @@
+"""The policy zoo: the good, different policies a run found, in one file that loads without the run.
+
+A quality-diversity run exists to hand over several policies. :func:`export_population` writes the agents of a
+population (each one's network, its ``z`` where it has one, its return, success and route class in the
+run's deterministic evaluation, and its behaviour trajectory there) with the task's name and specs into one
+file; :func:`load_population` gives them back as ready TorchRL actors in any process, without the run
+directory, the recipe or the optimiser state. Every recipe writes ``zoo.pt`` into its run directory; for an
+older run, rebuild it from the last checkpoint:
+
+    python -m torchrl_htse.zoo export runs/htse_point-<time> [--out zoo.pt]
+
+Examples:
+    >>> import tempfile
+    >>> from pathlib import Path
+    >>> from torchrl_htse.experiment import PopulationConfig, make_population
+    >>> from torchrl_htse.tasks import POINT
+    >>> population = make_population(PopulationConfig(num_agents=3, envs_per_agent=1, steps_per_iteration=8))
+    >>> path = export_population(population, Path(tempfile.mkdtemp()) / "zoo.pt", task=POINT, eval_seed=1)
+    >>> population.collector.shutdown()
+    >>> zoo = load_population(path)  # in any process: no run directory, recipe or optimiser needed
+    >>> best = max(zoo.agents, key=lambda agent: agent.return_)
+    >>> len(zoo.agents), zoo.task_name, best.route in POINT.route_names
+    (3, 'point', True)
+    >>> zoo.task.build((1, 1)).rollout(5, best.actor)["action"].shape
+    torch.Size([1, 1, 5, 2])
+"""
+
+from __future__ import annotations
+
+import argparse
+import io
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+from tensordict.nn import TensorDictModuleBase
+from torchrl.data import TensorSpec
+
+from torchrl_htse.experiment import Evaluation, Population, atomic_write_bytes, evaluate_population
+from torchrl_htse.modules import make_population_actor
+from torchrl_htse.tasks import Task, get_task
+
+__all__ = ["Zoo", "ZooAgent", "export_population", "load_population"]
+
+#: Version of the zoo file layout; :func:`load_population` refuses others.
+ZOO_VERSION = 1
+
+
+@dataclass
+class ZooAgent:
+    """One policy of a zoo, with what its run measured of it."""
+
+    index: int  #: its slot in the population
+    net: TensorDictModuleBase  #: ``observation -> (loc, scale)``
+    actor: TensorDictModuleBase  #: a ready sampling actor (deterministic under ``ExplorationType.DETERMINISTIC``)
+    return_: float  #: its return in the run's deterministic evaluation
+    success: bool | None  #: whether it succeeded there (None where the task has no success test)
+    route: str | None  #: its route class or style there (None where the task has none)
+    z: list[float] | None  #: HTSE's code of the agent (None for the baselines)
+    trajectory: torch.Tensor  #: its behaviour ``[T, D]`` in that evaluation (padded after the episode)
+
+
+@dataclass
+class Zoo:
+    """A loaded zoo: the agents, the task's name and specs, and where the recorded numbers came from."""
+
+    agents: list[ZooAgent]
+    task_name: str
+    action_spec: TensorSpec
+    observation_spec: TensorSpec
+    eval_seed: int  #: the seed of the evaluation whose returns are recorded
+    metadata: dict[str, Any]
+
+    @property
+    def task(self) -> Task:
+        """The task, where this process knows its name (a registered task, or a gym id without options)."""
+        return get_task(self.task_name)
+
+    def population_actor(self) -> TensorDictModuleBase:
+        """All agents as one population actor (``[N, ...]`` batches), as they ran in the run."""
+        return make_population_actor([agent.net for agent in self.agents], self.action_spec)
+
+
+def export_population(
+    population: Population,
+    path: str | Path,
+    *,
+    task: Task,
+    evaluation: Evaluation | None = None,
+    eval_seed: int,
+    z: torch.Tensor | None = None,
+    **metadata: Any,
+) -> Path:
+    """Write ``population``'s agents as one self-contained file (atomically).
+
+    Args:
+        population: the population (its collector holds the agents).
+        path: the file to write (``zoo.pt`` in a run directory).
+
+    Keyword Args:
+        task: the task the population ran on.
+        evaluation: a deterministic evaluation of these agents (made here with ``eval_seed`` when omitted).
+        eval_seed: the seed of that evaluation, recorded so a user can reproduce the returns.
+        z: HTSE's codes ``[N, d]``, recorded per agent.
+        **metadata: anything else to record (JSON-able).
+    """
+    collector = population.collector
+    if evaluation is None:
+        evaluation = evaluate_population(collector, task, seed=eval_seed)
+    stacked = collector.population
+    env = collector.eval_env
+    agents = []
+    for i in range(stacked.num_agents):
+        agents.append(
+            {
+                "index": i,
+                "net": stacked.agent_module(i),
+                "return": float(evaluation.returns[i]),
+                "success": None if evaluation.reached_goal is None else bool(evaluation.reached_goal[i]),
+                "route": evaluation.route_name_of(i),
+                "z": None if z is None else z[i].tolist(),
+                "trajectory": evaluation.positions[i].clone(),
+            }
+        )
+    payload = {
+        "version": ZOO_VERSION,
+        "task": task.name,
+        "eval_seed": int(eval_seed),
+        "action_spec": env.action_spec_unbatched,
+        "observation_spec": env.observation_spec_unbatched,
+        "agents": agents,
+        "metadata": json.loads(json.dumps(metadata, default=str)),
+    }
+    buffer = io.BytesIO()
+    torch.save(payload, buffer)
+    return atomic_write_bytes(path, buffer.getvalue())
+
+
+def load_population(path: str | Path) -> Zoo:
+    """The zoo written by :func:`export_population`: ready actors and what the run measured of each.
+
+    Raises:
+        ValueError: naming the file, if it is not a zoo of this version.
+    """
+    path = Path(path)
+    try:
+        payload = torch.load(path, weights_only=False)
+    except Exception as error:
+        raise ValueError(f"{path} cannot be read as a zoo ({type(error).__name__}: {error})") from error
+    if not isinstance(payload, dict) or payload.get("version") != ZOO_VERSION:
+        raise ValueError(f"{path} is not a zoo of version {ZOO_VERSION} (written by export_population)")
+    agents = []
+    for record in payload["agents"]:
+        actor = make_population_actor([record["net"]], payload["action_spec"])
+        agents.append(
+            ZooAgent(
+                index=record["index"],
+                net=record["net"],
+                actor=_SingleAgent(actor),
+                return_=record["return"],
+                success=record["success"],
+                route=record["route"],
+                z=record["z"],
+                trajectory=record["trajectory"],
+            )
+        )
+    return Zoo(
+        agents=agents,
+        task_name=payload["task"],
+        action_spec=payload["action_spec"],
+        observation_spec=payload["observation_spec"],
+        eval_seed=payload["eval_seed"],
+        metadata=payload["metadata"],
+    )
+
+
+class _SingleAgent(TensorDictModuleBase):
+    """One agent as a plain actor: the population actor of one, on inputs without an agent dimension."""
+
+    def __init__(self, population_actor: TensorDictModuleBase) -> None:
+        super().__init__()
+        self.population_actor = population_actor
+        self.in_keys = population_actor.in_keys
+        self.out_keys = population_actor.out_keys
+
+    def forward(self, tensordict):
+        out = self.population_actor(tensordict.unsqueeze(0))
+        return tensordict.update(out.squeeze(0))
+
+
+def rebuild_population(run_dir: str | Path) -> tuple[Population, Any, Task, torch.Tensor | None]:
+    """The population of ``run_dir`` at its last checkpoint, rebuilt from its config (HTSE, DvD-PPO or QD-PPO)."""
+    from torchrl_htse.experiment import RunDirectory, config_from_dict
+    from torchrl_htse.experiment._rundir import read_json
+
+    run_dir = Path(run_dir)
+    saved = read_json(run_dir / "config.json")
+    directory = RunDirectory(run_dir.parent, run_dir.name, exact_name=True)
+    state = directory.load_checkpoint("last.pt")
+    if state is None:
+        raise ValueError(
+            f"{run_dir / 'checkpoints' / 'last.pt'} does not exist: the run has no population to export"
+        )
+    saved = {**saved, "resume": None}
+    z = None
+    if "z_dim" in saved:
+        from torchrl_htse.experiment import make_population
+        from torchrl_htse.htse import HTSEConfig
+
+        cfg = config_from_dict(HTSEConfig, saved)
+        stage = directory.load_checkpoint("embedding_model.pt")
+        z_actor = stage["z_actor"]
+        nets = [z_actor.clone_with_fixed_z(torch.zeros(cfg.z_dim)).module[0] for _ in range(cfg.num_agents)]
+        population = make_population(cfg, nets)
+        z = state["controller"]["z"]
+    elif "dvd_lambda" in saved:
+        from torchrl_htse.baselines.dvd import DvDConfig, make_dvd_population
+
+        cfg = config_from_dict(DvDConfig, saved)
+        population, _ = make_dvd_population(cfg)
+    elif "novelty_k" in saved:
+        from torchrl_htse.baselines.qd import QDConfig, make_qd_population
+
+        cfg = config_from_dict(QDConfig, saved)
+        population = make_qd_population(cfg)
+    else:
+        raise ValueError(f"{run_dir / 'config.json'} is not the config of an HTSE, DvD-PPO or QD-PPO run")
+    population.load_state_dict(state["population"])
+    return population, cfg, cfg.task, z
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(prog="python -m torchrl_htse.zoo", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    export = sub.add_parser("export", help="write the zoo of a run directory from its last checkpoint")
+    export.add_argument("run_dir", type=Path)
+    export.add_argument("--out", type=Path, default=None, help="the file (default: RUN_DIR/zoo.pt)")
+    args = parser.parse_args(argv)
+    torch.set_num_threads(1)
+    try:
+        population, cfg, task, z = rebuild_population(args.run_dir)
+    except ValueError as error:
+        raise SystemExit(f"error: {error}") from None
+    out = args.out or args.run_dir / "zoo.pt"
+    export_population(population, out, task=task, eval_seed=cfg.seed + 1, z=z, run=str(args.run_dir))
+    population.collector.shutdown()
+    zoo = load_population(out)
+    best = max(zoo.agents, key=lambda agent: agent.return_)
+    print(
+        f"{out}: {len(zoo.agents)} agents of {zoo.task_name}; best agent {best.index}, return {best.return_:.1f}"
+    )
+
+
+if __name__ == "__main__":
+    main()
