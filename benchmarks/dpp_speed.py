@@ -6,6 +6,13 @@ only where its predicted time is under ``--naive-budget`` seconds (cells run che
 the prediction scales the largest measured time by ``N k^4``); the goal cell is always measured. Goals: >= 100x the brute force at N=2000, k=100, and under 1 ms at
 N=10, k=5.
 
+Also compares ``greedy_map`` with a plain NumPy incremental-Cholesky greedy (the textbook fast
+greedy MAP, written below) at N=2000, k=100 and N=5000, k=200, float32 and float64: both times,
+their ratio (NumPy time / ``greedy_map`` time: >= 1 means ``greedy_map`` is at least as fast) and
+whether the picks are identical. NumPy's BLAS gets the same thread count as torch (``--threads``,
+through ``OPENBLAS_NUM_THREADS`` etc., unless already set): with OpenBLAS's default of one thread
+per core it spins against any other load on the machine and its times are meaningless.
+
 Prints a table and writes ``benchmarks/results/dpp_speed.json``.
 
 Run: ``python benchmarks/dpp_speed.py [--threads 1] [--naive-budget 30] [--quick] [--device cpu]``
@@ -13,19 +20,37 @@ Run: ``python benchmarks/dpp_speed.py [--threads 1] [--naive-budget 30] [--quick
 
 from __future__ import annotations
 
-import argparse
-import json
-import pathlib
-import platform
-import statistics
-import time
-from collections.abc import Callable
+import os
+import sys
 
-import torch
-from tensordict import TensorDict
 
-from torchrl_htse.dpp import DPPSelect, greedy_map, select
-from torchrl_htse.dpp._reference import naive_greedy_map
+def _threads_from_argv(argv: list[str]) -> str:
+    """The ``--threads`` value, read before NumPy (imported by torch) starts its BLAS threads."""
+    for i, arg in enumerate(argv):
+        if arg.startswith("--threads="):
+            return arg.split("=", 1)[1]
+        if arg == "--threads" and i + 1 < len(argv):
+            return argv[i + 1]
+    return "1"
+
+
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, _threads_from_argv(sys.argv[1:]))
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import pathlib  # noqa: E402
+import platform  # noqa: E402
+import statistics  # noqa: E402
+import time  # noqa: E402
+from collections.abc import Callable  # noqa: E402
+
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+from tensordict import TensorDict  # noqa: E402
+
+from torchrl_htse.dpp import DPPSelect, greedy_map, select  # noqa: E402
+from torchrl_htse.dpp._reference import naive_greedy_map  # noqa: E402
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 RESULTS = REPO / "benchmarks" / "results" / "dpp_speed.json"
@@ -34,6 +59,7 @@ GRID_K = (5, 50, 200)
 GOAL_SPEEDUP = (2000, 100, 100.0)  # N, k, at least this many times faster than the brute force
 GOAL_SMALL = (10, 5, 1e-3)  # N, k, under this many seconds
 CALIBRATION_UNITS = 1e8  # N k^4 from which the brute force's time is its quartic term
+NUMPY_CELLS = ((2000, 100), (5000, 200))  # N, k of the comparison with the plain NumPy greedy
 
 
 def timed(fn: Callable[[], object], device: torch.device, min_time: float, max_reps: int = 2000) -> float:
@@ -60,6 +86,69 @@ def random_kernel(n: int, k: int, dtype: torch.dtype, device: torch.device, seed
     factor = torch.randn(n, min(n, max(2 * k, 64)), generator=g, dtype=torch.float64)
     kernel = factor @ factor.T / factor.shape[1]
     return ((kernel + kernel.T) / 2).to(dtype=dtype, device=device)
+
+
+def numpy_greedy_map(kernel: np.ndarray, k: int, eps: float = 1e-10) -> list[int]:
+    """The textbook fast greedy MAP (Chen et al., 2018) in plain NumPy: the reference to beat.
+
+    ``d2`` holds each item's gain, row ``t`` of ``c`` the ``t``-th Cholesky column for every item.
+    """
+    n = kernel.shape[0]
+    d2 = np.diag(kernel).copy()
+    c = np.zeros((k, n), dtype=kernel.dtype)
+    picks: list[int] = []
+    for t in range(k):
+        j = int(np.argmax(d2))
+        if not d2[j] > eps:
+            break
+        picks.append(j)
+        if t + 1 == k:
+            break
+        e = (kernel[j] - c[:t, j] @ c[:t]) / np.sqrt(d2[j])
+        c[t] = e
+        d2 -= e * e
+        d2[j] = -np.inf
+    return picks
+
+
+def numpy_kernel(n: int, k: int, dtype: np.dtype, seed: int) -> np.ndarray:
+    """``X X^T / d + 1e-3 I`` with ``X`` of shape ``[n, d]``, ``d = max(2 k, 64)``: rank ``n``, well spread."""
+    factor = np.random.default_rng(seed).standard_normal((n, max(2 * k, 64)))
+    return (factor @ factor.T / factor.shape[1] + 1e-3 * np.eye(n)).astype(dtype)
+
+
+def compare_numpy(args: argparse.Namespace) -> list[dict]:
+    """``greedy_map`` against :func:`numpy_greedy_map` on the same kernel, timed alternately."""
+    out = []
+    for n, k in NUMPY_CELLS:
+        for dtype in (np.float32, np.float64):
+            kernel = numpy_kernel(n, k, dtype, seed=n + k)
+            tensor = torch.from_numpy(kernel)
+            expected = numpy_greedy_map(kernel, k)
+            picks = greedy_map(tensor, k).tolist()
+            numpy_times, ours_times = [], []
+            for _ in range(args.numpy_rounds):  # alternate, so that load on the machine hits both
+                numpy_times.append(timed(lambda kernel=kernel, k=k: numpy_greedy_map(kernel, k), CPU, 0.0, 3))
+                ours_times.append(timed(lambda tensor=tensor, k=k: greedy_map(tensor, k), CPU, 0.0, 3))
+            numpy_s, ours_s = statistics.median(numpy_times), statistics.median(ours_times)
+            row = {
+                "dtype": np.dtype(dtype).name,
+                "N": n,
+                "k": k,
+                "numpy_s": numpy_s,
+                "greedy_map_s": ours_s,
+                "ratio": numpy_s / ours_s,
+                "same_picks": picks == expected,
+            }
+            out.append(row)
+            print(
+                f"{row['dtype']:>8} {n:>5} {k:>4} {numpy_s * 1e3:>10.2f} {ours_s * 1e3:>15.2f} "
+                f"{row['ratio']:>7.2f} {'yes' if row['same_picks'] else 'NO':>10}"
+            )
+    return out
+
+
+CPU = torch.device("cpu")
 
 
 def run(args: argparse.Namespace) -> dict:
@@ -105,6 +194,11 @@ def run(args: argparse.Namespace) -> dict:
     ):
         htse.append({"call": name, "time_s": timed(fn, device, args.min_time)})
 
+    print(
+        f"\n{'dtype':>8} {'N':>5} {'k':>4} {'numpy (ms)':>10} {'greedy_map (ms)':>15} {'ratio':>7} {'same picks':>10}"
+    )
+    numpy_rows = compare_numpy(args)
+
     def find(n: int, k: int, dtype: str) -> dict:
         return next((r for r in rows if (r["N"], r["k"], r["dtype"]) == (n, k, dtype)), {})
 
@@ -126,8 +220,13 @@ def run(args: argparse.Namespace) -> dict:
             "python": platform.python_version(),
             "timing": "median wall time per call after one warm-up; brute force: one call",
             "quick": args.quick,
+            "numpy": np.__version__,
+            "numpy_blas_threads": os.environ.get("OPENBLAS_NUM_THREADS"),
+            "numpy_timing": "median over --numpy-rounds rounds, each the median of 3 calls after a warm-up, "
+            "NumPy and greedy_map alternating; ratio = numpy_s / greedy_map_s",
         },
         "rows": rows,
+        "numpy_comparison": numpy_rows,
         "htse_calls": htse,
         "goals": goals,
     }
@@ -150,6 +249,7 @@ def main() -> None:
         "--naive-budget", type=float, default=30.0, help="skip brute force predicted over this (s)"
     )
     parser.add_argument("--min-time", type=float, default=0.3, help="seconds of repeats per fast timing")
+    parser.add_argument("--numpy-rounds", type=int, default=7, help="rounds of the NumPy comparison")
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--quick", action="store_true", help="a small grid, for a smoke run")
     parser.add_argument("--out", type=pathlib.Path, default=RESULTS)

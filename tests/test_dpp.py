@@ -153,6 +153,75 @@ def test_greedy_map_does_not_modify_its_input_or_track_gradients() -> None:
     assert not log_det.requires_grad
 
 
+def _batched_greedy(kernel: torch.Tensor, k: int, eps: float) -> tuple[list[int], torch.Tensor]:
+    """The batched loop (``greedy_core``) on one kernel: what ``greedy_map`` ran before its 1-D path."""
+    from torchrl_htse.dpp._greedy import greedy_core
+
+    batch = kernel.unsqueeze(0)
+    arange = torch.arange(1)
+    picks, gains = greedy_core(torch.diagonal(batch, dim1=-2, dim2=-1), lambda j: batch[arange, j], k, eps)
+    return picks[0].tolist(), gains[0]
+
+
+def _tie_kernel(dtype: torch.dtype) -> torch.Tensor:
+    """Duplicated items and equal diagonal entries: exact ties at every step."""
+    base = torch.tensor([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 2.0], [0.0, 1.0, 0.0]], dtype=dtype)
+    embedding = base[[3, 0, 1, 0, 2, 3, 1, 2]]
+    return embedding @ embedding.T
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, F64])
+def test_single_kernel_path_equals_the_batched_loop_and_the_reference(dtype: torch.dtype) -> None:
+    from torchrl_htse.dpp._greedy import greedy_single
+
+    cases = [
+        (random_kernel(n, rank, seed=seed, dtype=dtype), k)
+        for seed in range(6)
+        for n, rank, k in ((1, 1, 1), (7, 7, 7), (30, 30, 12), (40, 6, 20), (60, 60, 60))
+    ]
+    cases += [(_tie_kernel(dtype), k) for k in (1, 3, 8)]  # ties, then early stop at rank 3
+    cases += [(torch.eye(5, dtype=dtype), 5), (torch.zeros(4, 4, dtype=dtype), 3)]
+    for kernel, k in cases:
+        eps = 1e-10 if dtype == F64 else 1e-5 * kernel.diagonal().max().item()
+        expected, expected_gains = _batched_greedy(kernel, k, eps)
+        picks, gains = greedy_single(kernel, k, eps)
+        assert picks[0].tolist() == expected
+        torch.testing.assert_close(gains[0], expected_gains)  # the dot products may round differently
+        index, log_det = greedy_map(kernel, k, eps, return_log_det=True)
+        m = sum(i >= 0 for i in expected)
+        assert index.tolist() == expected[:m]
+        assert log_det.item() == pytest.approx(expected_gains.log().sum().item(), rel=1e-4, abs=1e-4)
+        if dtype == F64 or kernel.shape[0] <= 30:  # float32 on ill-conditioned kernels: rounding decides
+            assert index.tolist() == naive_greedy_map(kernel.double(), k, eps)[0]
+    assert greedy_map(_tie_kernel(dtype), 8).tolist() == [4, 0, 1]  # ties go to the lowest index
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, F64])
+def test_single_kernel_path_on_a_larger_kernel_equals_the_batched_loop(dtype: torch.dtype) -> None:
+    from torchrl_htse.dpp._greedy import greedy_single
+
+    g = torch.Generator().manual_seed(0)
+    factor = torch.randn(300, 40, generator=g, dtype=F64)
+    kernel = (factor @ factor.T / 40).to(dtype)  # rank 40 < k: stops early
+    eps = 1e-10 if dtype == F64 else 1e-4
+    expected, expected_gains = _batched_greedy(kernel, 60, eps)
+    picks, gains = greedy_single(kernel, 60, eps)
+    assert 0 < sum(i >= 0 for i in expected) < 60
+    assert picks[0].tolist() == expected
+    torch.testing.assert_close(gains[0], expected_gains)
+
+
+def test_single_kernel_path_accepts_non_contiguous_kernels_and_stops_on_nan() -> None:
+    kernel = random_kernel(20, seed=1)
+    transposed = kernel.T  # a view, not contiguous
+    assert greedy_map(transposed, 10).tolist() == _batched_greedy(kernel.T.contiguous(), 10, 1e-10)[0]
+    bad = kernel.clone()
+    bad[3, :] = bad[:, 3] = float("nan")
+    bad[3, 3] = 1.0
+    with pytest.raises(ValueError, match="kernel must be finite"):
+        greedy_map(bad, 20)
+
+
 # --------------------------------------------------------------------------------------------------
 # greedy against the exact MAP
 

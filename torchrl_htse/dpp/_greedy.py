@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+import struct
 from collections.abc import Callable
 from typing import Literal, overload
 
@@ -89,6 +91,66 @@ def greedy_core(
     return picks, gains
 
 
+_FLOAT32 = struct.Struct("f")
+
+
+def _round_float32(value: float) -> float:
+    """``value`` rounded to the nearest float32, as a Python float."""
+    return _FLOAT32.unpack(_FLOAT32.pack(value))[0]
+
+
+@torch.no_grad()
+def greedy_single(kernel: torch.Tensor, k: int, eps: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """:func:`greedy_core` for one kernel ``[N, N]`` on the CPU, with the same picks and gains.
+
+    The same arithmetic as the batched loop, with far less per-step overhead: 1-D ops on
+    preallocated buffers, one ``addmv`` for ``L_j. - <c_j, c_.>``, and the scalar bookkeeping
+    (argmax, the pick's gain, retiring the pick) on NumPy views of the same memory, so a step costs
+    a few microseconds besides its ``O(N t)`` product. Ties go to the lowest index (``argmax``
+    returns the first maximum, as ``max`` does in the batched loop); a NaN gain stops the search.
+
+    Returns ``picks`` and ``gains`` shaped ``[1, k]``, padded like :func:`greedy_core`'s.
+    """
+    n, dtype = kernel.shape[-1], kernel.dtype
+    tiny = torch.finfo(dtype).tiny
+    single = dtype == torch.float32
+    d2 = torch.diagonal(kernel).clone()  # picked items are set to -inf, so they are never candidates again
+    c = kernel.new_empty(max(k - 1, 1), n)  # row t: the t-th Cholesky column, for every item
+    column = kernel.new_empty(max(k - 1, 1))  # c[:t, j], made contiguous for the product
+    d2_np, c_np, column_np = d2.numpy(), c.numpy(), column.numpy()
+    picks: list[int] = []
+    gains: list[float] = []
+    for t in range(k):
+        j = int(d2_np.argmax())
+        gain = float(d2_np[j])
+        if not gain > eps:  # also stops on NaN
+            break
+        picks.append(j)
+        gains.append(gain)
+        if t + 1 == k:
+            break
+        # 1 / sqrt(gain) rounded as the batched loop's rsqrt rounds it in the compute dtype
+        root = math.sqrt(max(gain, tiny))
+        scale = _round_float32(1.0 / _round_float32(root)) if single else 1.0 / root
+        e = c[t]
+        if t:
+            column_np[:t] = c_np[:t, j]
+            torch.addmv(kernel[j], c[:t].T, column[:t], alpha=-1, out=e)
+            e.mul_(scale)
+        else:
+            torch.mul(kernel[j], scale, out=e)
+        d2.addcmul_(e, e, value=-1)
+        d2_np[j] = -math.inf
+
+    m = len(picks)
+    picks_out = torch.full((1, k), -1, dtype=torch.long)
+    gains_out = torch.ones(1, k, dtype=dtype)
+    if m:
+        picks_out[0, :m] = torch.tensor(picks, dtype=torch.long)
+        gains_out[0, :m] = torch.tensor(gains, dtype=dtype)
+    return picks_out, gains_out
+
+
 def check_diagonal(fn: str, diag: torch.Tensor) -> torch.Tensor:
     """Checks that the diagonals ``[B, N]`` are finite and non-negative; returns ``max |L_ii|`` per kernel."""
     scale = diag.abs().amax(dim=-1)  # NaN and inf propagate into it
@@ -106,12 +168,20 @@ def check_read_rows(fn: str, kernel: torch.Tensor, picks: torch.Tensor, scale: t
     These rows and the diagonal are the only entries the greedy reads, so the result equals the
     result for the symmetric kernel that agrees with them; checking them keeps the cost
     ``O(N k)`` where a full check would be ``O(N^2)``. Padding (``-1``) checks row 0, a real row.
+
+    The columns are read with ``gather`` along the rows, in increasing index order: each row of the
+    kernel is visited once, left to right, which is several times faster than reading the
+    columns one after the other on a large kernel.
     """
-    arange = torch.arange(kernel.shape[0], device=kernel.device).unsqueeze(-1)
-    index = picks.clamp_min(0)
-    gap = (kernel[arange, index] - kernel.transpose(-2, -1)[arange, index]).abs()  # NaN if either is
+    batch, n = kernel.shape[0], kernel.shape[-1]
+    index = picks.clamp_min(0).sort(dim=-1).values  # [B, k]; the order does not change the check
+    m = index.shape[-1]
+    rows = kernel[torch.arange(batch, device=kernel.device).unsqueeze(-1), index]  # [B, k, N]: L_j.
+    columns = kernel.gather(2, index.unsqueeze(1).expand(batch, n, m))  # [B, N, k]: L_.j
+    gap = rows.sub_(columns.transpose(1, 2)).abs_()  # NaN if either is
     rtol = SYMMETRY_RTOL[kernel.dtype]
-    if not bool((gap <= rtol * scale[:, None, None]).all()):
+    worst = gap.amax(dim=(1, 2)) if gap.numel() else scale.new_zeros(batch)  # amax propagates NaN
+    if not bool((worst <= rtol * scale).all()):
         if not bool(torch.isfinite(gap).all()):
             raise ValueError(f"{fn}: kernel must be finite (no NaN or inf)")
         raise ValueError(
@@ -194,8 +264,11 @@ def greedy_map(
     kernel = kernel.to(compute_dtype(kernel)).reshape(-1, n, n)
     diag = torch.diagonal(kernel, dim1=-2, dim2=-1)
     scale = check_diagonal(fn, diag)
-    arange = torch.arange(kernel.shape[0], device=kernel.device)
-    picks, gains = greedy_core(diag, lambda j: kernel[arange, j], k, eps)
+    if kernel.shape[0] == 1 and kernel.device.type == "cpu":
+        picks, gains = greedy_single(kernel[0].detach(), k, eps)
+    else:
+        arange = torch.arange(kernel.shape[0], device=kernel.device)
+        picks, gains = greedy_core(diag, lambda j: kernel[arange, j], k, eps)
     check_read_rows(fn, kernel, picks, scale)
 
     m = int((picks >= 0).sum(-1).max()) if picks.numel() else 0
