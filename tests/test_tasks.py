@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import re
 import subprocess
 import sys
 from pathlib import Path
@@ -237,16 +236,7 @@ def test_a_task_without_success_or_routes_is_graded_on_returns_and_behaviour():
     assert m["qd_score"] == pytest.approx(3.0 + 6.0), "offset: the lowest return (-9), so cells give 6, 3, 0"
 
 
-# -- the docs and the example ---------------------------------------------------------------------------------
-DOC = ROOT / "docs" / "your-own-environment.md"
-
-
-@pytest.mark.parametrize("index", range(len(re.findall(r"```python\n", DOC.read_text()))))
-def test_own_environment_doc_examples_run(index):
-    block = re.findall(r"```python\n(.*?)```", DOC.read_text(), flags=re.S)[index]
-    exec(compile(block, str(DOC), "exec"), {"__name__": "docs_example"})
-
-
+# -- the example (the docs' code blocks run in tests/test_readme.py) ---------------------------------
 def test_own_env_example_runs_htse_on_point_maze(tmp_path):
     example = ROOT / "examples" / "htse_own_env.py"
     assert len(example.read_text().splitlines()) <= 40
