@@ -30,7 +30,6 @@ import torch
 
 from torchrl_htse.baselines.dvd import DVD_SELECTION, DvDConfig, DvDLambda, make_dvd_population
 from torchrl_htse.experiment import PopulationReport, RecipeRun, parse_config, seed_everything
-from torchrl_htse.zoo import export_population
 
 
 @dataclass
@@ -71,15 +70,7 @@ def main(cfg: Config) -> dict:
         summary = report.finish(
             population.collector, selection=DVD_SELECTION, lambda_arms_played=schedule.arm_counts()
         )
-        # the policies this run found, loadable without it: torchrl_htse.zoo.load_population
-        export_population(
-            population,
-            run.path / "zoo.pt",
-            task=cfg.task,
-            evaluation=report.final,
-            eval_seed=cfg.seed + 1,
-            z=None,
-        )
+        report.write_zoo(population)  # the policies found: torchrl_htse.zoo
         population.collector.shutdown()
     return summary
 

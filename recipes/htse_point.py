@@ -34,7 +34,6 @@ from torchrl_htse.experiment import (
     seed_everything,
 )
 from torchrl_htse.htse import HTSEConfig, make_meta_controller, trajectory_embedding_stage
-from torchrl_htse.zoo import export_population
 
 
 @dataclass
@@ -81,15 +80,7 @@ def main(cfg: HTSEConfig) -> dict:
             run.checkpoint(iteration, population=population, controller=controller, report=report)
 
         summary = report.finish(population.collector, selections=len(controller.events))
-        # the policies this run found, loadable without it: torchrl_htse.zoo.load_population
-        export_population(
-            population,
-            run.path / "zoo.pt",
-            task=cfg.task,
-            evaluation=report.final,
-            eval_seed=cfg.seed + 1,
-            z=controller.z,
-        )
+        report.write_zoo(population, z=controller.z)  # the policies found: torchrl_htse.zoo
         population.collector.shutdown()
     return summary
 

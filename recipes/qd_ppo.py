@@ -30,7 +30,6 @@ import torch
 
 from torchrl_htse.baselines.qd import QD_SELECTION, ParetoSelection, QDConfig, make_qd_population
 from torchrl_htse.experiment import PopulationReport, RecipeRun, parse_config, seed_everything
-from torchrl_htse.zoo import export_population
 
 
 @dataclass
@@ -67,15 +66,7 @@ def main(cfg: Config) -> dict:
         summary = report.finish(
             population.collector, selection=QD_SELECTION, selections=len(selection.events)
         )
-        # the policies this run found, loadable without it: torchrl_htse.zoo.load_population
-        export_population(
-            population,
-            run.path / "zoo.pt",
-            task=cfg.task,
-            evaluation=report.final,
-            eval_seed=cfg.seed + 1,
-            z=None,
-        )
+        report.write_zoo(population)  # the policies found: torchrl_htse.zoo
         population.collector.shutdown()
     return summary
 

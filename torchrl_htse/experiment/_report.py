@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+from pathlib import Path
 from typing import Any
 
 import torch
@@ -28,7 +29,8 @@ class PopulationReport:
       ``eval/``, and each agent's return), the progress bar's median return and route count;
     * :meth:`record_selection`: ``selections.json`` (every event so far) and a ``selections.csv`` row,
       with a snapshot of the population's trajectories just before the selection;
-    * :meth:`finish`: final evaluation, the figures and ``summary.json``. Every task gets the reward
+    * :meth:`finish`: final evaluation, the figures and ``summary.json``; :meth:`write_zoo`: the final agents
+      as ``zoo.pt``. Every task gets the reward
       curves with mutations, and the best 5 trajectories and the population before the last two selections
       (drawn on the task's layout where it has one, :attr:`~torchrl_htse.tasks.Task.draw`); a task with
       figures of its own (:attr:`~torchrl_htse.tasks.Task.figures`, e.g. the intersection's speeds and
@@ -144,6 +146,20 @@ class PopulationReport:
         self.run.write_json("summary.json", summary)
         print(f"{_final_line(final.metrics)}; run directory: {self.run.path}")
         return summary
+
+    def write_zoo(self, population, *, z: torch.Tensor | None = None) -> Path:
+        """``zoo.pt`` in the run directory: the final agents as a policy zoo (:func:`torchrl_htse.zoo.export_population`),
+        with the returns of the final evaluation of :meth:`finish` (made now if it has not run)."""
+        from torchrl_htse.zoo import export_population  # the zoo builds on this package
+
+        return export_population(
+            population,
+            self.run.path / "zoo.pt",
+            task=self.task,
+            evaluation=self.final,
+            eval_seed=self.eval_seed,
+            z=z,
+        )
 
     def _trajectory_figures(self, final: Evaluation) -> None:
         background = self.task.draw
