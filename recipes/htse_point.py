@@ -57,7 +57,7 @@ def main(cfg: HTSEConfig) -> dict:
         )
         # keeps K by DPP every M iterations (theta, T from cfg) and mutates the rest: new z, fresh critic
         controller = make_meta_controller(cfg, z_actor, vae, population)
-        report = PopulationReport(run, cfg.task, eval_seed=cfg.seed + 1)
+        report = PopulationReport(run, cfg.task, eval_seed=cfg.seed + 1, codes=lambda: controller.z)
         # z_1..z_N ~ N(0, I) for a new run (and a checkpoint of iteration 0); a resumed one loads its own
         first = run.restore(
             resumed,
@@ -80,7 +80,8 @@ def main(cfg: HTSEConfig) -> dict:
             run.checkpoint(iteration, population=population, controller=controller, report=report)
 
         summary = report.finish(population.collector, selections=len(controller.events))
-        report.write_zoo(population, z=controller.z)  # the policies found: torchrl_htse.zoo
+        # the policies found, with their codes and selection embeddings: torchrl_htse.zoo
+        report.write_zoo(population, z=controller.z, embed=lambda final: controller.embed(final.rollout))
         population.collector.shutdown()
     return summary
 

@@ -69,6 +69,34 @@ def assert_zoo_replays(zoo: Path, final_returns: list[float]) -> dict:
     return out
 
 
+def assert_show(run: Path, *args: str, rendered: bool = True) -> dict:
+    """``python -m torchrl_htse.show RUN --video``: figures, one table row per agent, a video that decodes to the
+    frames asked for (every agent's episode side by side); returns what it wrote and printed."""
+    out = run / "show"
+    result = subprocess.run(
+        [sys.executable, "-m", "torchrl_htse.show", str(run), "--video", "--max-frames", "12", "--size", "64", *args],
+        capture_output=True, text=True, timeout=300, check=False, cwd=ROOT,
+    )  # fmt: skip
+    assert result.returncode == 0, result.stderr[-3000:]
+    from torchrl_htse.video import count_frames, frame_steps
+    from torchrl_htse.zoo import load_population
+
+    zoo = load_population(run / "zoo.pt")
+    rows = (out / "agents.csv").read_text().splitlines()
+    assert len(rows) == 1 + len(zoo.agents), "one row per agent"
+    header = rows[0].split(",")
+    assert header[:4] == ["agent", "return", "replayed", "success"] and "nearest" in header
+    for row in rows[1:]:
+        cells = dict(zip(header, row.split(",")))
+        assert float(cells["return"]) == pytest.approx(float(cells["replayed"])), "replayed as recorded"
+    longest = max(agent.length for agent in zoo.agents)
+    assert count_frames(out / "video.gif") == len(frame_steps(longest, 12))
+    assert ("rendered by the task" in result.stdout) == rendered, result.stdout
+    figures = {p.name for p in out.glob("*.png")}
+    assert "reward_curves.png" in figures
+    return {"figures": figures, "stdout": result.stdout, "header": header}
+
+
 TINY_HTSE = [
     "--data-frames",
     "6400",
@@ -117,8 +145,10 @@ def test_htse_point_runs_end_to_end_and_resumes(tmp_path):
     }
     assert {p.name for p in (run / "checkpoints").iterdir()} == {
         "embedding_model.pt", "embedding_model.pt.sha256", "last.pt", "last.pt.sha256", "last.pt.prev",
-        "last.pt.prev.sha256",
+        "last.pt.prev.sha256", "agents",
     }, "each checkpoint with its hash, and the previous good one"  # fmt: skip
+    kept = sorted(p.name for p in (run / "checkpoints" / "agents").glob("*.pt"))
+    assert kept == ["000002.pt", "000004.pt", "000005.pt"], "the agents of every evaluation are kept"
     selections = json.loads((run / "selections.json").read_text())
     # the recipe's default leaves the last interval without selection: none after iteration 4 of 5
     assert [s["iteration"] for s in selections] == [2]
@@ -133,6 +163,33 @@ def test_htse_point_runs_end_to_end_and_resumes(tmp_path):
     )  # fmt: skip
     assert result.returncode == 0, result.stderr[-3000:]
     assert_zoo_replays(tmp_path / "rebuilt.pt", summary["final_returns"])
+    # the agents of an earlier evaluation: their zoo records that evaluation's returns (a row of eval.csv)
+    result = subprocess.run(
+        [sys.executable, "-m", "torchrl_htse.zoo", "export", str(run), "--iteration", "2"],
+        capture_output=True, text=True, timeout=300, check=False, cwd=ROOT,
+    )  # fmt: skip
+    assert result.returncode == 0, result.stderr[-3000:]
+    header, *rows = [line.split(",") for line in (run / "eval.csv").read_text().splitlines()]
+    row = dict(zip(header, next(r for r in rows if r[0] == "2")))
+    at_2 = [float(row[f"eval/return_agent{i}"]) for i in range(4)]
+    assert assert_zoo_replays(run / "zoo-2.pt", at_2)["recorded"] == pytest.approx(at_2)
+    shown = assert_show(run)
+    assert {"best_trajectories.png"} <= shown["figures"] and "embedding_distance" in shown["header"]
+    result = subprocess.run(
+        [sys.executable, "-m", "torchrl_htse.show", "--compare", str(run), str(run), "--out", str(tmp_path / "cmp")],
+        capture_output=True, text=True, timeout=300, check=False, cwd=ROOT,
+    )  # fmt: skip
+    assert result.returncode == 0, result.stderr[-3000:]
+    assert (tmp_path / "cmp" / "compare.png").stat().st_size > 0
+    result = subprocess.run(
+        [sys.executable, "-m", "torchrl_htse.show", str(run), "--iteration", "3"],
+        capture_output=True, text=True, timeout=300, check=False, cwd=ROOT,
+    )  # fmt: skip
+    assert (
+        result.returncode != 0
+        and "iteration must be one of" in result.stderr
+        and "[2, 4, 5]" in result.stderr
+    )
 
     # resume with a longer budget: training goes on from iteration 5, the earlier stages are not redone
     config = json.loads((run / "config.json").read_text())
@@ -173,6 +230,7 @@ def test_htse_maze_runs_end_to_end(tmp_path):
     assert config["env"] == "maze"
     summary = json.loads((run / "summary.json").read_text())
     assert all(" | " in route for route in summary["routes"]), "MAZE route names, one per agent"
+    assert "best_trajectories.png" in assert_show(run)["figures"]
 
 
 TINY_BASELINE = [
@@ -227,6 +285,7 @@ def test_qd_ppo_maze_runs_end_to_end_with_a_selection_every_iteration(tmp_path):
     summary = json.loads((run / "summary.json").read_text())
     assert summary["selection"].startswith("Pareto") and summary["selections"] == 3
     assert all(" | " in route for route in summary["routes"]), "MAZE route names, one per agent"
+    assert "best_trajectories.png" in assert_show(run)["figures"]
 
 
 def test_baseline_recipes_refuse_bad_config(tmp_path):
@@ -258,6 +317,7 @@ def test_htse_intersection_runs_end_to_end_and_resumes(tmp_path):
     assert {"collision_rate", "success_rate", "routes", "vendi_score"} <= set(summary["final"])
     assert "qd_score" not in summary["final"], "no arena on the intersection"
     assert "select/style_stall" in (run / "selections.csv").read_text().splitlines()[0]
+    assert "speeds.png" in assert_show(run)["figures"]
 
     # resume with a longer budget: training goes on from iteration 3, the earlier stages are not redone
     config["iterations"] = 5
@@ -309,6 +369,9 @@ def test_htse_runs_on_a_gymnasium_maze(tmp_path):
     assert {"best_trajectories.png", "reward_curves.png", "selection_snapshots.png"} <= {
         p.name for p in (run / "figures").iterdir()
     }
+    # a task the library has no renderer for: the video animates the trajectories, and says so
+    shown = assert_show(run, rendered=False)
+    assert "animation of the behaviour trajectories (the task has no renderer)" in shown["stdout"]
 
 
 @pytest.mark.parametrize("script", ["dvd_ppo.py", "qd_ppo.py"])

@@ -203,45 +203,90 @@ def plot_reward_curves(
     signed_log_scale: bool = False,
     title: str | None = None,
     ax: Axes | None = None,
+    label: str = "median",
+    color: str = "C0",
+    agent_lines: bool = True,
 ) -> Figure:
-    """Reward curve of every agent, with the mutation events marked (paper Fig. 6a).
+    """The population's return over training: the median agent, the spread, and the selections (paper Fig. 6a).
+
+    The median is the thick line, the interquartile range the dark band and the range of all agents the light
+    one; each agent's own curve is a thin line, and a dashed line marks each selection with a cross on every
+    mutated agent's curve. With few evaluations (up to 25) every point gets a marker, so a run of one
+    evaluation still shows its point. Several runs can share one axes (``ax``, ``label``, ``color``).
 
     Args:
         iterations: ``[I]`` iteration of each evaluation.
         returns: ``[I, N]`` return of every agent at each evaluation.
 
     Keyword Args:
-        mutations: ``(iteration, [mutated agents])`` per selection event; a dashed line marks the
-            iteration and a cross marks each mutated agent's curve there.
+        mutations: ``(iteration, [mutated agents])`` per selection event.
         signed_log_scale: plot ``sign(r) log(1 + |r|)`` as the paper does.
         title: axes title.
-        ax: axes to draw on.
+        ax: axes to draw on (a new figure when omitted).
+        label: legend label of the median line.
+        color: colour of the median, the bands and the agents' lines.
+        agent_lines: draw each agent's own thin line.
 
     Examples:
         >>> fig = plot_reward_curves(torch.arange(4), -torch.rand(4, 3), mutations=[(2, [0, 2])])
-        >>> len(fig.axes[0].lines)  # 3 curves + 1 event line
-        4
+        >>> len(fig.axes[0].lines)  # the median, 3 agents, 1 selection
+        5
+        >>> plt.close(fig)
+        >>> fig = plot_reward_curves(torch.tensor([10]), -torch.rand(1, 3))  # one evaluation: a marked point
+        >>> fig.axes[0].lines[0].get_marker()
+        'o'
         >>> plt.close(fig)
     """
     iterations = torch.as_tensor(iterations).detach().cpu()
     returns = torch.as_tensor(returns, dtype=torch.float32).detach().cpu()
-    if returns.ndim != 2 or returns.shape[0] != iterations.shape[0]:
-        raise ValueError(f"returns must have shape [I={iterations.shape[0]}, N], got {tuple(returns.shape)}")
+    if returns.ndim != 2 or returns.shape[0] != iterations.shape[0] or returns.shape[0] == 0:
+        raise ValueError(
+            f"returns must have shape [I={iterations.shape[0]} >= 1, N], got {tuple(returns.shape)}"
+        )
     if signed_log_scale:
         returns = torch.sign(returns) * torch.log1p(returns.abs())
     if ax is None:
         _, ax = plt.subplots(figsize=(7, 4))
-    colors = [f"C{i % 10}" for i in range(returns.shape[1])]
-    for agent in range(returns.shape[1]):
-        ax.plot(iterations, returns[:, agent], color=colors[agent], linewidth=1.0, label=f"agent {agent}")
-    for iteration, agents in mutations:
-        ax.axvline(iteration, color="gray", linestyle="--", linewidth=0.8)
+    marker = "o" if len(iterations) <= 25 else None
+    quartiles = returns.quantile(torch.tensor([0.0, 0.25, 0.5, 0.75, 1.0]), dim=1)
+    ax.plot(iterations, quartiles[2], color=color, linewidth=2.2, marker=marker, markersize=4, label=label)
+    ax.fill_between(iterations, quartiles[1], quartiles[3], color=color, alpha=0.3, linewidth=0)
+    ax.fill_between(iterations, quartiles[0], quartiles[4], color=color, alpha=0.12, linewidth=0)
+    if agent_lines:
+        for agent in range(returns.shape[1]):
+            ax.plot(
+                iterations,
+                returns[:, agent],
+                color=color,
+                linewidth=0.5,
+                alpha=0.45,
+                marker=marker,
+                markersize=1.5,
+            )
+    for n, (iteration, agents) in enumerate(mutations):
+        ax.axvline(
+            iteration, color="gray", linestyle="--", linewidth=0.7, label="selection" if n == 0 else None
+        )
         row = int(torch.searchsorted(iterations, torch.tensor(iteration)).clamp(max=len(iterations) - 1))
-        for agent in agents:
-            ax.scatter(iterations[row], returns[row, agent], marker="x", color=colors[agent], s=30, zorder=3)
+        agents = list(agents)
+        if agents:
+            ax.scatter(
+                [iterations[row]] * len(agents),
+                returns[row, agents],
+                marker="x",
+                color="black",
+                s=18,
+                zorder=3,
+            )
     ax.set_xlabel("iteration")
     ax.set_ylabel("sign(r) log(1+|r|)" if signed_log_scale else "return")
-    ax.legend(fontsize=6, ncol=2, loc="lower right")
+    handles, labels = ax.get_legend_handles_labels()
+    if not any(text == "interquartile range" for text in labels):
+        from matplotlib.patches import Patch
+
+        handles += [Patch(color="gray", alpha=0.35), Patch(color="gray", alpha=0.12)]
+        labels += ["interquartile range", "all agents"]
+    ax.legend(handles, labels, fontsize=7, loc="lower right")
     if title:
         ax.set_title(title)
     return ax.figure

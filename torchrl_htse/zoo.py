@@ -30,6 +30,7 @@ from __future__ import annotations
 import argparse
 import io
 import json
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -40,12 +41,20 @@ from torchrl.data import TensorSpec
 
 from torchrl_htse.experiment import Evaluation, Population, atomic_write_bytes, evaluate_population
 from torchrl_htse.modules import make_population_actor
-from torchrl_htse.tasks import Task, get_task
+from torchrl_htse.tasks import Task, resolve_task
 
-__all__ = ["Zoo", "ZooAgent", "export_population", "load_population"]
+__all__ = [
+    "RebuiltRun",
+    "Zoo",
+    "ZooAgent",
+    "export_population",
+    "export_run",
+    "load_population",
+    "rebuild_population",
+]
 
 #: Version of the zoo file layout; :func:`load_population` refuses others.
-ZOO_VERSION = 1
+ZOO_VERSION = 2
 
 
 @dataclass
@@ -60,6 +69,10 @@ class ZooAgent:
     route: str | None  #: its route class or style there (None where the task has none)
     z: list[float] | None  #: HTSE's code of the agent (None for the baselines)
     trajectory: torch.Tensor  #: its behaviour ``[T, D]`` in that evaluation (padded after the episode)
+    length: int  #: the valid steps of ``trajectory``
+    embedding: (
+        list[float] | None
+    )  #: its behaviour embedding there (HTSE's selection embedding), where recorded
 
 
 @dataclass
@@ -71,16 +84,47 @@ class Zoo:
     action_spec: TensorSpec
     observation_spec: TensorSpec
     eval_seed: int  #: the seed of the evaluation whose returns are recorded
+    iteration: int | None  #: the training iteration of the agents (None where not recorded)
     metadata: dict[str, Any]
+    task_options: dict[
+        str, Any
+    ]  #: the options that rebuild the task with its name (a gym id's keys and kwargs)
 
     @property
     def task(self) -> Task:
-        """The task, where this process knows its name (a registered task, or a gym id without options)."""
-        return get_task(self.task_name)
+        """The task, where this process knows its name: a registered task, or a gym id (with its recorded options)."""
+        return resolve_task(self.task_name, **self.task_options)
 
     def population_actor(self) -> TensorDictModuleBase:
         """All agents as one population actor (``[N, ...]`` batches), as they ran in the run."""
         return make_population_actor([agent.net for agent in self.agents], self.action_spec)
+
+    def evaluate(self, seed: int | None = None, *, task: Task | None = None) -> Evaluation:
+        """A deterministic evaluation of every agent, as the run made it: on :attr:`eval_seed` it gives the
+        recorded returns (:class:`~torchrl_htse.experiment.Evaluation`, with the full rollout).
+
+        Args:
+            seed: the evaluation's seed (default: :attr:`eval_seed`).
+
+        Keyword Args:
+            task: the task (default: :attr:`task`; give it for a task this process has not registered).
+        """
+        from torchrl_htse.collectors import PopulationCollector
+
+        task = task or self.task
+        seed = self.eval_seed if seed is None else seed
+        n = len(self.agents)
+        collector = PopulationCollector(
+            task.build((n, 1)),
+            self.population_actor(),
+            frames_per_batch=n,
+            eval_env=task.build((n, 1), seed, in_worker=task.one_simulation_per_process),
+            eval_steps=task.max_steps,
+        )
+        try:
+            return evaluate_population(collector, task, seed=seed)
+        finally:
+            collector.shutdown()
 
 
 def export_population(
@@ -91,6 +135,9 @@ def export_population(
     evaluation: Evaluation | None = None,
     eval_seed: int,
     z: torch.Tensor | None = None,
+    embedding: torch.Tensor | None = None,
+    iteration: int | None = None,
+    task_options: dict[str, Any] | None = None,
     **metadata: Any,
 ) -> Path:
     """Write ``population``'s agents as one self-contained file (atomically).
@@ -104,6 +151,10 @@ def export_population(
         evaluation: a deterministic evaluation of these agents (made here with ``eval_seed`` when omitted).
         eval_seed: the seed of that evaluation, recorded so a user can reproduce the returns.
         z: HTSE's codes ``[N, d]``, recorded per agent.
+        embedding: behaviour embeddings ``[N, e]`` of the agents in ``evaluation``, recorded per agent.
+        iteration: the training iteration the agents are from.
+        task_options: what rebuilds ``task`` from its name with :func:`~torchrl_htse.tasks.resolve_task`
+            (a gym id's keys and kwargs: ``PopulationConfig.task_options``).
         **metadata: anything else to record (JSON-able).
     """
     collector = population.collector
@@ -122,12 +173,16 @@ def export_population(
                 "route": evaluation.route_name_of(i),
                 "z": None if z is None else z[i].tolist(),
                 "trajectory": evaluation.positions[i].clone(),
+                "length": int(evaluation.lengths[i]),
+                "embedding": None if embedding is None else embedding[i].tolist(),
             }
         )
     payload = {
         "version": ZOO_VERSION,
         "task": task.name,
+        "task_options": dict(task_options or {}),
         "eval_seed": int(eval_seed),
+        "iteration": None if iteration is None else int(iteration),
         "action_spec": env.action_spec_unbatched,
         "observation_spec": env.observation_spec_unbatched,
         "agents": agents,
@@ -164,14 +219,18 @@ def load_population(path: str | Path) -> Zoo:
                 route=record["route"],
                 z=record["z"],
                 trajectory=record["trajectory"],
+                length=record["length"],
+                embedding=record["embedding"],
             )
         )
     return Zoo(
         agents=agents,
         task_name=payload["task"],
+        task_options=payload["task_options"],
         action_spec=payload["action_spec"],
         observation_spec=payload["observation_spec"],
         eval_seed=payload["eval_seed"],
+        iteration=payload["iteration"],
         metadata=payload["metadata"],
     )
 
@@ -190,9 +249,30 @@ class _SingleAgent(TensorDictModuleBase):
         return tensordict.update(out.squeeze(0))
 
 
-def rebuild_population(run_dir: str | Path) -> tuple[Population, Any, Task, torch.Tensor | None]:
-    """The population of ``run_dir`` at its last checkpoint, rebuilt from its config (HTSE, DvD-PPO or QD-PPO)."""
-    from torchrl_htse.experiment import RunDirectory, config_from_dict
+@dataclass
+class RebuiltRun:
+    """A run's population rebuilt from its run directory, with what an export of it needs."""
+
+    population: Population
+    cfg: Any  #: the run's config
+    task: Task
+    z: torch.Tensor | None  #: the agents' codes (HTSE), else None
+    embed: Callable[[Evaluation], torch.Tensor] | None  #: HTSE's selection embedding of an evaluation
+    iteration: int  #: the training iteration of the agents
+
+
+def rebuild_population(run_dir: str | Path, iteration: int | None = None) -> RebuiltRun:
+    """The population of ``run_dir`` (HTSE, DvD-PPO or QD-PPO), rebuilt from its config and last checkpoint.
+
+    Args:
+        run_dir: the run directory.
+        iteration: take the agents of this evaluation (kept by the run's report in ``checkpoints/agents/``)
+            instead of the last checkpoint's.
+
+    Raises:
+        ValueError: naming the file or the iterations there are, if the run has no such population.
+    """
+    from torchrl_htse.experiment import RunDirectory, config_from_dict, kept_agents
     from torchrl_htse.experiment._rundir import read_json
 
     run_dir = Path(run_dir)
@@ -204,17 +284,22 @@ def rebuild_population(run_dir: str | Path) -> tuple[Population, Any, Task, torc
             f"{run_dir / 'checkpoints' / 'last.pt'} does not exist: the run has no population to export"
         )
     saved = {**saved, "resume": None}
-    z = None
+    z, embed = None, None
     if "z_dim" in saved:
         from torchrl_htse.experiment import make_population
-        from torchrl_htse.htse import HTSEConfig
+        from torchrl_htse.htse import HTSEConfig, evaluation_states, trajectory_embedding
 
         cfg = config_from_dict(HTSEConfig, saved)
         stage = directory.load_checkpoint("embedding_model.pt")
-        z_actor = stage["z_actor"]
+        z_actor, vae = stage["z_actor"], stage["vae"]
         nets = [z_actor.clone_with_fixed_z(torch.zeros(cfg.z_dim)).module[0] for _ in range(cfg.num_agents)]
         population = make_population(cfg, nets)
         z = state["controller"]["z"]
+
+        def embed(evaluation: Evaluation) -> torch.Tensor:
+            states, _ = evaluation_states(evaluation.rollout, z_actor.observation_key)
+            return trajectory_embedding(vae, states, cfg.window)
+
     elif "dvd_lambda" in saved:
         from torchrl_htse.baselines.dvd import DvDConfig, make_dvd_population
 
@@ -228,7 +313,49 @@ def rebuild_population(run_dir: str | Path) -> tuple[Population, Any, Task, torc
     else:
         raise ValueError(f"{run_dir / 'config.json'} is not the config of an HTSE, DvD-PPO or QD-PPO run")
     population.load_state_dict(state["population"])
-    return population, cfg, cfg.task, z
+    at = int(state.get("iteration", cfg.iterations))
+    if iteration is not None:
+        kept = kept_agents(run_dir)
+        if iteration not in kept:
+            raise ValueError(
+                f"iteration must be one of the evaluations whose agents {run_dir} kept: "
+                f"{list(kept) or 'none (the run predates kept agents)'}; got {iteration}"
+            )
+        agents = torch.load(kept[iteration], weights_only=False)
+        population.collector.population.load_state_dict(agents["policy"])
+        population.collector.update_policy_weights_()
+        z, at = agents["codes"], iteration
+    return RebuiltRun(population, cfg, cfg.task, z, embed, at)
+
+
+def export_run(run_dir: str | Path, out: str | Path | None = None, *, iteration: int | None = None) -> Path:
+    """Write the zoo of a run directory: its last checkpoint's agents, or those of evaluation ``iteration``.
+
+    The agents are evaluated on the run's evaluation seed, so their recorded returns are the run's own
+    (at ``iteration``: the returns of that row of ``eval.csv``). Default ``out``: ``RUN_DIR/zoo.pt``, or
+    ``RUN_DIR/zoo-<iteration>.pt``.
+    """
+    run_dir = Path(run_dir)
+    rebuilt = rebuild_population(run_dir, iteration)
+    if out is None:
+        out = run_dir / ("zoo.pt" if iteration is None else f"zoo-{iteration}.pt")
+    collector = rebuilt.population.collector
+    try:
+        evaluation = evaluate_population(collector, rebuilt.task, seed=rebuilt.cfg.seed + 1)
+        return export_population(
+            rebuilt.population,
+            out,
+            task=rebuilt.task,
+            evaluation=evaluation,
+            eval_seed=rebuilt.cfg.seed + 1,
+            z=rebuilt.z,
+            embedding=None if rebuilt.embed is None else rebuilt.embed(evaluation),
+            iteration=rebuilt.iteration,
+            task_options=rebuilt.cfg.task_options,
+            run=str(run_dir),
+        )
+    finally:
+        collector.shutdown()
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -237,19 +364,23 @@ def main(argv: list[str] | None = None) -> None:
     export = sub.add_parser("export", help="write the zoo of a run directory from its last checkpoint")
     export.add_argument("run_dir", type=Path)
     export.add_argument("--out", type=Path, default=None, help="the file (default: RUN_DIR/zoo.pt)")
+    export.add_argument(
+        "--iteration",
+        type=int,
+        default=None,
+        help="the agents of this evaluation (default: the last checkpoint's)",
+    )
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
     try:
-        population, cfg, task, z = rebuild_population(args.run_dir)
+        out = export_run(args.run_dir, args.out, iteration=args.iteration)
     except ValueError as error:
         raise SystemExit(f"error: {error}") from None
-    out = args.out or args.run_dir / "zoo.pt"
-    export_population(population, out, task=task, eval_seed=cfg.seed + 1, z=z, run=str(args.run_dir))
-    population.collector.shutdown()
     zoo = load_population(out)
     best = max(zoo.agents, key=lambda agent: agent.return_)
     print(
-        f"{out}: {len(zoo.agents)} agents of {zoo.task_name}; best agent {best.index}, return {best.return_:.1f}"
+        f"{out}: {len(zoo.agents)} agents of {zoo.task_name} at iteration {zoo.iteration}; "
+        f"best agent {best.index}, return {best.return_:.1f}"
     )
 
 

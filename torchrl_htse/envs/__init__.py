@@ -15,7 +15,7 @@ from __future__ import annotations
 
 from ._gym import NavigationGymEnv, register_gymnasium_envs
 from ._intersection import IntersectionEnv
-from ._intersection_plots import plot_intersection_speeds, plot_intersection_style
+from ._intersection_plots import intersection_frames, plot_intersection_speeds, plot_intersection_style
 from ._intersection_scripted import WaitDriver, scripted_rollout
 from ._intersection_styles import INTERSECTION_STYLES
 from ._intersection_styles import style_class as intersection_style_class
@@ -50,6 +50,7 @@ __all__ = [
     "SumoSimulationError",
     "WaitDriver",
     "horizontal_wall_with_gaps",
+    "intersection_frames",
     "intersection_style_class",
     "maze_gaps",
     "maze_route_class",

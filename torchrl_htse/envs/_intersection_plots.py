@@ -10,6 +10,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
+import numpy as np
 import torch
 from tensordict import TensorDictBase
 
@@ -194,6 +195,80 @@ def plot_intersection_style(
     fig.suptitle(title or style)
     fig.tight_layout()
     return fig
+
+
+def intersection_frames(
+    trajectories: TensorDictBase,
+    steps: Sequence[int],
+    size: int = 200,
+    *,
+    dt: float = 0.3,
+    goal_x: float = 40.0,
+    reach: float = 45.0,
+) -> np.ndarray:
+    """Video frames ``[N, F, size, size, 3]`` of the junction seen from above: the ego and the crossing cars.
+
+    The ego (orange; red once it has collided) drives west to east, the crossing cars (blue) north-south;
+    each frame shows step ``steps[f]`` of the episode (the vehicles stay where they were after its end).
+
+    Args:
+        trajectories: rollouts ``[N, T]`` of one copy each (e.g. ``rollout[:, 0]``).
+        steps: the steps drawn, one frame each.
+        size: frame width and height in pixels.
+
+    Keyword Args:
+        dt: seconds per env step, for the clock in the corner.
+        goal_x: x of the goal line.
+        reach: metres of road shown either side of the junction.
+
+    Examples:
+        >>> from torchrl_htse.envs._intersection_plots import _example_rollout
+        >>> intersection_frames(_example_rollout(), [0, 30, 59], size=64).shape
+        (2, 3, 64, 64, 3)
+    """
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+    from matplotlib.patches import Rectangle
+
+    if trajectories.ndim != 2:
+        raise ValueError(f"trajectories must be rollouts [N, T], got batch size {tuple(trajectories.shape)}")
+    states, alive = _episode(trajectories)
+    last = alive.long().sum(-1) - 1  # the last state of each episode (the reset state is state 0)
+    index = torch.minimum(torch.as_tensor(list(steps)) + 1, last[:, None].expand(-1, len(steps)))
+    ego, cars = states[K.POSITION], states[K.TRAFFIC_POSITION]
+    present, collided = states[K.TRAFFIC_MASK], states[K.COLLISION].squeeze(-1).cummax(-1).values
+    frames = np.empty((ego.shape[0], len(steps), size, size, 3), dtype=np.uint8)
+    width = 2 * LANE_HALF_WIDTH * 0.8
+    dpi = 100
+    for i in range(ego.shape[0]):
+        fig = Figure(figsize=(size / dpi, size / dpi), dpi=dpi)
+        canvas = FigureCanvasAgg(fig)
+        ax = fig.add_axes((0, 0, 1, 1))
+        ax.add_patch(Rectangle((-reach, -2 * LANE_HALF_WIDTH), 2 * reach, 4 * LANE_HALF_WIDTH, color="0.8"))
+        ax.add_patch(Rectangle((-ROAD_HALF_WIDTH, -reach), 2 * ROAD_HALF_WIDTH, 2 * reach, color="0.8"))
+        ax.axvline(goal_x, color="tab:red", linewidth=1)
+        ax.set_xlim(-reach, reach)
+        ax.set_ylim(-reach, reach)
+        ax.set_aspect("equal")
+        ax.set_axis_off()
+        ego_box = ax.add_patch(Rectangle((0, 0), VEHICLE_LENGTH, width, color="tab:orange", zorder=3))
+        car_boxes = [
+            ax.add_patch(Rectangle((0, 0), width, VEHICLE_LENGTH, color="tab:blue", zorder=2))
+            for _ in range(cars.shape[-2])
+        ]
+        clock = ax.text(-reach + 2, -reach + 2, "", fontsize=7)
+        for f, t in enumerate(index[i].tolist()):
+            x, y = ego[i, t].tolist()
+            ego_box.set_xy((x - VEHICLE_LENGTH / 2, y - width / 2))
+            ego_box.set_color("tab:red" if collided[i, t] else "tab:orange")
+            for j, box in enumerate(car_boxes):
+                cx, cy = cars[i, t, j].tolist()
+                box.set_xy((cx - width / 2, cy - VEHICLE_LENGTH / 2))
+                box.set_visible(bool(present[i, t, j]))
+            clock.set_text(f"{t * dt:.1f} s")
+            canvas.draw()
+            frames[i, f] = np.asarray(canvas.buffer_rgba())[:size, :size, :3]
+    return frames
 
 
 def _axes(ax: Axes | None, size: tuple[float, float]) -> Axes:

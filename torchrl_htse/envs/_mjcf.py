@@ -52,3 +52,18 @@ def navigation_mjcf(layout: NavigationLayout, max_speed: float) -> str:
 def navigation_model(layout: NavigationLayout, max_speed: float) -> mujoco.MjModel:
     """Compiled MuJoCo model of the layout."""
     return mujoco.MjModel.from_xml_string(navigation_mjcf(layout, max_speed))
+
+
+def render_model(layout: NavigationLayout) -> mujoco.MjModel:
+    """The layout's model for pictures only: the same bodies over a light floor, lit from above.
+
+    Kept apart from :func:`navigation_model` so that what is drawn never changes the simulated physics.
+    """
+    x0, x1, y0, y1 = layout.arena
+    extras = f"""
+    <light pos="{(x0 + x1) / 2} {(y0 + y1) / 2} 5" dir="0 0 -1" diffuse="0.8 0.8 0.8" directional="true"/>
+    <geom name="floor" type="plane" pos="{(x0 + x1) / 2} {(y0 + y1) / 2} -0.1" size="{x1 - x0} {y1 - y0} 0.1"
+          rgba="0.93 0.93 0.9 1" contype="0" conaffinity="0"/>"""
+    xml = navigation_mjcf(layout, 1.0).replace("<worldbody>", "<worldbody>" + extras, 1)
+    xml = xml.replace("<option", '<visual><headlight ambient="0.45 0.45 0.45"/></visual>\n  <option', 1)
+    return mujoco.MjModel.from_xml_string(xml)

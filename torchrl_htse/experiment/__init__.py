@@ -17,7 +17,7 @@ from __future__ import annotations
 from ._config import PopulationConfig, config_from_dict, parse_config, require_positive, require_positive_ints
 from ._evaluation import Evaluation, evaluate_population, grade_rollout
 from ._factories import Population, make_critics, make_policy_nets, make_population
-from ._report import PopulationReport
+from ._report import PopulationReport, kept_agents
 from ._run import RecipeRun, rng_state, seed_everything, set_rng_state
 from ._rundir import RunDirectory, atomic_write_bytes, truncate_rows
 from ._selection import SelectionRecord, Selector
@@ -35,6 +35,7 @@ __all__ = [
     "config_from_dict",
     "evaluate_population",
     "grade_rollout",
+    "kept_agents",
     "make_critics",
     "make_policy_nets",
     "make_population",

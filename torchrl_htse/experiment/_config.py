@@ -127,13 +127,23 @@ class PopulationConfig:
     @property
     def task(self) -> Task:
         """The :class:`~torchrl_htse.tasks.Task` that ``env`` (and the gym options) name."""
-        return resolve_task(
-            self.env,
-            position_key=self.position_key,
-            success_key=self.success_key,
-            max_steps=self.max_steps,
-            gym_kwargs=self.gym_kwargs,
-        )
+        return resolve_task(self.env, **self.task_options)
+
+    @property
+    def task_options(self) -> dict[str, Any]:
+        """The options that rebuild :attr:`task` with :func:`~torchrl_htse.tasks.resolve_task` (the gym ones given).
+
+        Examples:
+            >>> PopulationConfig(env="gym:Pendulum-v1", position_key="observation").task_options
+            {'position_key': 'observation'}
+        """
+        options = {
+            "position_key": self.position_key,
+            "success_key": self.success_key,
+            "max_steps": self.max_steps,
+            "gym_kwargs": self.gym_kwargs,
+        }
+        return {k: v for k, v in options.items() if v is not None}
 
     @classmethod
     def for_task(cls: type[C], env: str | Task = "point", **overrides: Any) -> C:

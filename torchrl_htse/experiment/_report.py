@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -20,6 +21,22 @@ from ._evaluation import Evaluation, evaluate_population
 from ._run import RecipeRun
 from ._selection import SelectionRecord
 
+#: The folder under ``checkpoints/`` where :meth:`PopulationReport.evaluate` keeps the agents it evaluated.
+AGENTS_DIR = "agents"
+
+
+def kept_agents(run_dir: str | Path) -> dict[int, Path]:
+    """The agents a run kept at its evaluations: iteration -> ``checkpoints/agents/<iteration>.pt``.
+
+    Examples:
+        >>> import tempfile
+        >>> kept_agents(tempfile.mkdtemp())
+        {}
+    """
+    folder = Path(run_dir) / "checkpoints" / AGENTS_DIR
+    found = {int(p.stem): p for p in folder.glob("[0-9]*.pt")} if folder.is_dir() else {}
+    return dict(sorted(found.items()))
+
 
 class PopulationReport:
     """Evaluations, selection events and final figures of one run, graded the same way for every algorithm.
@@ -36,16 +53,31 @@ class PopulationReport:
       figures of its own (:attr:`~torchrl_htse.tasks.Task.figures`, e.g. the intersection's speeds and
       driving styles, paper Fig. 3c and 5) draws those instead.
 
+    Every evaluation also keeps the agents it evaluated: their weights (and codes, where ``codes`` is given) in
+    ``checkpoints/agents/<iteration>.pt``, a few hundred kilobytes each, so that a zoo can be exported from any
+    evaluation afterwards (``python -m torchrl_htse.zoo export RUN_DIR --iteration I``).
+
     Args:
         run: the recipe run.
         task: the task the population runs on.
+
+    Keyword Args:
         eval_seed: seed of the evaluation rollouts.
+        codes: ``codes() -> [N, d]``, the agents' codes now (HTSE's ``z``), kept with their weights.
     """
 
-    def __init__(self, run: RecipeRun, task: Task, *, eval_seed: int) -> None:
+    def __init__(
+        self,
+        run: RecipeRun,
+        task: Task,
+        *,
+        eval_seed: int,
+        codes: Callable[[], torch.Tensor] | None = None,
+    ) -> None:
         self.run = run
         self.task = task
         self.eval_seed = eval_seed
+        self.codes = codes
         self.iterations: list[int] = []
         self.returns: list[torch.Tensor] = []
         self.snapshots: dict[int, dict[str, Any]] = {}
@@ -61,6 +93,7 @@ class PopulationReport:
         evaluation = evaluate_population(collector, self.task, seed=self.eval_seed)
         self.iterations.append(iteration)
         self.returns.append(evaluation.returns)
+        self.keep_agents(iteration, collector)
         row = {f"eval/{k}": v for k, v in evaluation.metrics.items()}
         row.update({f"eval/return_agent{i}": r for i, r in enumerate(evaluation.returns.tolist())})
         self.run.log(iteration, row, file="eval.csv")
@@ -72,6 +105,12 @@ class PopulationReport:
             shown["routes"] = m["routes_successful"]
         self.run.set_postfix(**shown)
         return evaluation
+
+    def keep_agents(self, iteration: int, collector) -> Path:
+        """Write the agents' weights (and codes) now as ``checkpoints/agents/<iteration>.pt`` (see :func:`kept_agents`)."""
+        state = {"iteration": iteration, "policy": collector.population.state_dict()}
+        state["codes"] = None if self.codes is None else self.codes().clone()
+        return self.run.save_stage(f"{AGENTS_DIR}/{iteration:06d}", state)
 
     def snapshot(self, iteration: int, collector) -> Evaluation:
         """The population's trajectories now (e.g. just before a selection), kept for the figures."""
@@ -147,18 +186,34 @@ class PopulationReport:
         print(f"{_final_line(final.metrics)}; run directory: {self.run.path}")
         return summary
 
-    def write_zoo(self, population, *, z: torch.Tensor | None = None) -> Path:
+    def write_zoo(
+        self,
+        population,
+        *,
+        z: torch.Tensor | None = None,
+        embed: Callable[[Evaluation], torch.Tensor] | None = None,
+    ) -> Path:
         """``zoo.pt`` in the run directory: the final agents as a policy zoo (:func:`torchrl_htse.zoo.export_population`),
-        with the returns of the final evaluation of :meth:`finish` (made now if it has not run)."""
+        with the returns of the final evaluation of :meth:`finish` (made now if it has not run).
+
+        Keyword Args:
+            z: the agents' codes (HTSE).
+            embed: ``embed(evaluation) -> [N, e]``, the behaviour embedding recorded per agent (HTSE's selection
+                embedding); without it the zoo records none.
+        """
         from torchrl_htse.zoo import export_population  # the zoo builds on this package
 
+        final = self.final or evaluate_population(population.collector, self.task, seed=self.eval_seed)
         return export_population(
             population,
             self.run.path / "zoo.pt",
             task=self.task,
-            evaluation=self.final,
+            evaluation=final,
             eval_seed=self.eval_seed,
             z=z,
+            embedding=None if embed is None else embed(final),
+            iteration=self.iterations[-1] if self.iterations else None,
+            task_options=self.run.cfg.task_options,
         )
 
     def _trajectory_figures(self, final: Evaluation) -> None:

@@ -213,6 +213,11 @@ class MetaController:
         rollout = self.collector.evaluate(self.eval_steps, seed=self.eval_seed)
         return rollout, rollout_returns(rollout)[:, 0]
 
+    def embed(self, rollout: TensorDictBase) -> torch.Tensor:
+        """The selection's embedding ``[N, e]`` of every agent's trajectory in an evaluation rollout ``[N, E, T]``."""
+        states, _ = evaluation_states(rollout, self.z_actor.observation_key)
+        return trajectory_embedding(self.vae, states, self.window)
+
     def select_and_mutate(
         self,
         iteration: int,
@@ -232,8 +237,7 @@ class MetaController:
             rollout, returns = self.evaluate()
         else:
             returns = rollout_returns(rollout)[:, 0]
-        states, _ = evaluation_states(rollout, self.z_actor.observation_key)
-        embedding = trajectory_embedding(self.vae, states, self.window)
+        embedding = self.embed(rollout)
         result = select(returns, embedding, self.num_keep, self.theta)
         kept = sorted(result.index.tolist())
         mutated = [i for i in range(self.num_agents) if i not in set(kept)]

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from functools import partial
 from typing import Any
 
@@ -20,6 +20,7 @@ from torchrl_htse.envs import (
     MazeEnv,
     NavigationEnv,
     PointEnv,
+    intersection_frames,
     intersection_style_class,
     maze_route_class,
     plot_intersection_speeds,
@@ -29,6 +30,7 @@ from torchrl_htse.envs import (
 from torchrl_htse.envs._layout import NavigationLayout
 from torchrl_htse.metrics import worst_return
 from torchrl_htse.plotting import draw_layout, save_figure
+from torchrl_htse.video import mujoco_navigation_frames
 
 from ._task import Task, episode_trajectory, register_task, success_from_key
 
@@ -62,6 +64,13 @@ def _route_class(classify: Callable[[torch.Tensor], torch.Tensor], episode: Tens
     return classify(episode_trajectory(episode)[0])
 
 
+def _render_navigation(
+    layout: NavigationLayout, episode: TensorDictBase, steps: Sequence[int], size: int
+) -> Any:
+    positions, lengths = episode_trajectory(episode)
+    return mujoco_navigation_frames(layout, positions, lengths, steps, size=size)
+
+
 def navigation_task(
     name: str,
     env_class: type[NavigationEnv],
@@ -88,6 +97,7 @@ def navigation_task(
         arena=layout.arena,
         qd_offset=worst_return(layout),
         draw=partial(draw_layout, layout=layout),
+        render=partial(_render_navigation, layout),
         **fields,
     )
 
@@ -178,6 +188,9 @@ INTERSECTION = Task(
     archive_metrics=False,  # every successful ego ends on the same goal line: a grid of final positions says nothing
     time_aligned=True,  # a rush and a wait take the same path at different times
     figures=intersection_figures,
+    render=partial(
+        intersection_frames, dt=INTERSECTION_SETTINGS["step_length"] * INTERSECTION_SETTINGS["frame_skip"]
+    ),
     episode_metrics=intersection_metrics,
     defaults={
         "population": {"steps_per_iteration": 160},  # two 80-step episodes

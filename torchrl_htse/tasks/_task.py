@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import re
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import partial
 from typing import Any
@@ -27,6 +27,8 @@ from torchrl_htse._keys import MASK, NEXT, POSITION
 EnvFactory = Callable[..., EnvBase]
 #: Maps one evaluation episode per agent (a tensordict ``[N, T]`` with ``("collector", "mask")``) to ``[N]``.
 EpisodeFn = Callable[[TensorDictBase], torch.Tensor]
+#: ``render(episode, steps, size) -> uint8 [N, len(steps), H, W, 3]``: frames of one episode per agent.
+RenderFn = Callable[[TensorDictBase, Sequence[int], int], Any]
 
 #: Algorithms whose recipe defaults a task may set (:attr:`Task.defaults`); ``"population"`` applies to all.
 ALGORITHMS: tuple[str, ...] = ("population", "htse", "dvd", "qd")
@@ -67,6 +69,10 @@ class Task:
             report: ``final`` the final :class:`~torchrl_htse.experiment.Evaluation`, ``snapshots`` the
             report's population snapshots, ``figure_path(name) -> Path``.
         episode_metrics: ``episode_metrics(episode) -> dict`` of extra metrics of one evaluation.
+        render: ``render(episode, steps, size) -> uint8 [N, len(steps), H, W, 3]``: video frames of one
+            evaluation episode per agent at the given steps (:mod:`torchrl_htse.video`); it raises
+            :class:`~torchrl_htse.video.RenderUnavailable` where it cannot run. None: videos animate the
+            behaviour trajectories over :attr:`draw`.
         defaults: recipe defaults by algorithm (:data:`ALGORITHMS`): ``{"population": {...}, "htse": {...}}``;
             the algorithm's own entry wins over ``"population"``.
         description: one line about the task.
@@ -94,6 +100,7 @@ class Task:
     draw: Callable[[Any], None] | None = None
     figures: Callable[..., None] | None = None
     episode_metrics: Callable[[TensorDictBase], dict[str, float]] | None = None
+    render: RenderFn | None = None
     defaults: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
     description: str = ""
 
@@ -106,7 +113,7 @@ class Task:
             )
         if isinstance(self.max_steps, bool) or not isinstance(self.max_steps, int) or self.max_steps < 1:
             raise ValueError(f"max_steps must be a positive int, got {self.max_steps!r}")
-        for hook in ("success", "route_class", "draw", "figures", "episode_metrics"):
+        for hook in ("success", "route_class", "draw", "figures", "episode_metrics", "render"):
             value = getattr(self, hook)
             if value is not None and not callable(value):
                 raise ValueError(f"{hook} must be callable or None, got {type(value).__name__}")
