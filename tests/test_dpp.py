@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import math
+import warnings
 
+import numpy as np
 import pytest
 import torch
 from hypothesis import given, settings
@@ -220,6 +222,73 @@ def test_single_kernel_path_accepts_non_contiguous_kernels_and_stops_on_nan() ->
     bad[3, 3] = 1.0
     with pytest.raises(ValueError, match="kernel must be finite"):
         greedy_map(bad, 20)
+
+
+def _numpy_greedy(kernel: np.ndarray, k: int, eps: float) -> list[int]:
+    """The textbook NumPy greedy of ``benchmarks/dpp_speed.py``: the fast path must pick as it does."""
+    n = kernel.shape[0]
+    d2, c, picks = np.diag(kernel).copy(), np.zeros((k, n), dtype=kernel.dtype), []
+    for t in range(k):
+        j = int(np.argmax(d2))
+        if not d2[j] > eps:
+            break
+        picks.append(j)
+        e = (kernel[j] - c[:t, j] @ c[:t]) / np.sqrt(d2[j])
+        c[t] = e
+        d2 -= e * e
+        d2[j] = -np.inf
+    return picks
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, F64])
+def test_numpy_fast_path_equals_the_batched_path_and_the_numpy_greedy(dtype: torch.dtype) -> None:
+    """One CPU kernel runs in NumPy; a batch of two copies of it runs the torch loop: same picks."""
+    for seed, (n, rank, k) in enumerate([(50, 50, 25), (200, 200, 80), (300, 30, 60), (600, 12, 40)]):
+        kernel = random_kernel(n, rank, seed=seed, dtype=dtype)
+        if dtype == torch.float32:  # a well-conditioned float32 kernel: rounding does not decide
+            g = torch.Generator().manual_seed(seed)
+            factor = torch.randn(n, rank, generator=g, dtype=F64)
+            kernel = (factor @ factor.T / rank).to(dtype)
+        eps = 1e-10 if dtype == F64 else 1e-4
+        index, log_det = greedy_map(kernel, k, eps, return_log_det=True)
+        batch_index, batch_log_det = greedy_map(torch.stack([kernel, kernel]), k, eps, return_log_det=True)
+        assert index.tolist() == batch_index[0].tolist() == batch_index[1].tolist()
+        if rank < k:  # eps stopped the search at the rank
+            assert index.numel() == rank
+        assert index.tolist() == _numpy_greedy(kernel.numpy(), k, eps)
+        tol = 1e-9 if dtype == F64 else 1e-3
+        assert log_det.item() == pytest.approx(batch_log_det[0].item(), rel=tol, abs=tol)
+        assert log_det.item() == pytest.approx(sub_log_det(kernel.double(), index), rel=tol, abs=tol)
+
+
+def test_numpy_fast_path_reads_views_without_copying_or_writing_them() -> None:
+    kernel = random_kernel(30, seed=2)
+    expected = greedy_map(kernel, 10).tolist()
+    leaf = kernel.clone().requires_grad_(True)
+    assert greedy_map(leaf, 10).tolist() == expected
+    assert leaf.grad is None and torch.equal(leaf.detach(), kernel)
+    assert greedy_map(torch._neg_view(-kernel), 10).tolist() == expected  # a view with the negative bit
+
+
+@pytest.mark.parametrize("row", [3, 40, 599])  # the first block of rows checked, a later one, the last
+def test_numpy_fast_path_checks_every_block_of_the_picked_columns(row: int) -> None:
+    g = torch.Generator().manual_seed(0)
+    factor = torch.randn(600, 600, generator=g, dtype=F64)
+    kernel = factor @ factor.T / 600
+    picks = greedy_map(kernel, 20).tolist()
+    column = next(j for j in picks if j != row)
+    asymmetric = kernel.clone()
+    asymmetric[row, column] += 1.0
+    with pytest.raises(ValueError, match="kernel must be symmetric"):
+        greedy_map(asymmetric, 20)
+    with pytest.raises(ValueError, match="kernel must be symmetric"):
+        greedy_map(torch.stack([asymmetric, kernel]), 20)  # the batched check says the same
+    # an inf in a later row of the picked columns wins over the asymmetry, as in the batched check
+    asymmetric[599 if row != 599 else 598, column] = float("inf")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # NumPy's invalid-value warnings stay inside the check
+        with pytest.raises(ValueError, match="kernel must be finite"):
+            greedy_map(asymmetric, 20)
 
 
 # --------------------------------------------------------------------------------------------------

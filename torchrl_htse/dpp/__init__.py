@@ -3,7 +3,8 @@
 Choosing ``k`` items of a candidate set that are both good and different from one another is the
 selection step of HTSE (paper Eq. 6-9), and it is useful well beyond it: a diverse subset of a
 population, of a replay-buffer batch, of candidate plans. This package depends only on torch,
-tensordict and torchrl.
+tensordict, torchrl and NumPy (the single-kernel CPU path of :func:`greedy_map` runs in NumPy on the
+kernel's memory).
 
 - :func:`greedy_map`: fast greedy MAP for any PSD kernel (Chen et al., 2018), batched.
 - :func:`quality_diversity_kernel`, :func:`quality_diversity_log_det`, :func:`theta_to_beta`,

@@ -7,6 +7,7 @@ import struct
 from collections.abc import Callable
 from typing import Literal, overload
 
+import numpy as np
 import torch
 
 from torchrl_htse.dpp._checks import SYMMETRY_RTOL, check_eps, check_int, check_tensor, compute_dtype
@@ -103,52 +104,70 @@ def _round_float32(value: float) -> float:
 def greedy_single(kernel: torch.Tensor, k: int, eps: float) -> tuple[torch.Tensor, torch.Tensor]:
     """:func:`greedy_core` for one kernel ``[N, N]`` on the CPU, with the same picks and gains.
 
-    The same arithmetic as the batched loop, with far less per-step overhead: 1-D ops on
-    preallocated buffers, one ``addmv`` for ``L_j. - <c_j, c_.>``, and the scalar bookkeeping
-    (argmax, the pick's gain, retiring the pick) on NumPy views of the same memory, so a step costs
-    a few microseconds besides its ``O(N t)`` product. Ties go to the lowest index (``argmax``
-    returns the first maximum, as ``max`` does in the batched loop); a NaN gain stops the search.
+    The same arithmetic as the batched loop, run in NumPy on the kernel's own memory
+    (``Tensor.numpy()`` shares it: no copy): a NumPy call costs well under a microsecond where a
+    torch op costs a few, and a step is about ten of them besides its ``O(N t)`` product
+    (``L_j. - <c_j, c_.>``: one BLAS matrix-vector product into a preallocated row of ``c``). The
+    kernel is only read. Ties go to the lowest index (``argmax`` returns the first maximum, as
+    ``max`` does in the batched loop); a NaN gain stops the search (``argmax`` returns the first NaN).
 
     Returns ``picks`` and ``gains`` shaped ``[1, k]``, padded like :func:`greedy_core`'s.
     """
-    n, dtype = kernel.shape[-1], kernel.dtype
-    tiny = torch.finfo(dtype).tiny
-    single = dtype == torch.float32
-    d2 = torch.diagonal(kernel).clone()  # picked items are set to -inf, so they are never candidates again
-    c = kernel.new_empty(max(k - 1, 1), n)  # row t: the t-th Cholesky column, for every item
-    column = kernel.new_empty(max(k - 1, 1))  # c[:t, j], made contiguous for the product
-    d2_np, c_np, column_np = d2.numpy(), c.numpy(), column.numpy()
+    matrix = kernel.detach().resolve_neg().numpy()
+    n, dtype = matrix.shape[-1], matrix.dtype
+    tiny = float(np.finfo(dtype).tiny)
+    single = dtype == np.float32
+    d2 = matrix.diagonal().copy()  # picked items are set to -inf, so they are never candidates again
+    c = np.empty((max(k - 1, 1), n), dtype=dtype)  # row t: the t-th Cholesky column, for every item
+    square = np.empty(n, dtype=dtype)
     picks: list[int] = []
     gains: list[float] = []
-    for t in range(k):
-        j = int(d2_np.argmax())
-        gain = float(d2_np[j])
-        if not gain > eps:  # also stops on NaN
-            break
-        picks.append(j)
-        gains.append(gain)
-        if t + 1 == k:
-            break
-        # 1 / sqrt(gain) rounded as the batched loop's rsqrt rounds it in the compute dtype
-        root = math.sqrt(max(gain, tiny))
-        scale = _round_float32(1.0 / _round_float32(root)) if single else 1.0 / root
-        e = c[t]
-        if t:
-            column_np[:t] = c_np[:t, j]
-            torch.addmv(kernel[j], c[:t].T, column[:t], alpha=-1, out=e)
-            e.mul_(scale)
-        else:
-            torch.mul(kernel[j], scale, out=e)
-        d2.addcmul_(e, e, value=-1)
-        d2_np[j] = -math.inf
+    # a non-finite row only makes gains NaN or infinite (NaN stops the search); the row check rejects it
+    with np.errstate(all="ignore"):
+        for t in range(k):
+            j = int(d2.argmax())
+            gain = float(d2[j])
+            if not gain > eps:  # also stops on NaN
+                break
+            picks.append(j)
+            gains.append(gain)
+            if t + 1 == k:
+                break
+            # 1 / sqrt(gain) rounded as the batched loop's rsqrt rounds it in the compute dtype
+            root = math.sqrt(max(gain, tiny))
+            scale = _round_float32(1.0 / _round_float32(root)) if single else 1.0 / root
+            e = c[t]
+            if t:
+                np.matmul(c[:t, j], c[:t], out=e)
+                np.subtract(matrix[j], e, out=e)
+                e *= scale
+            else:
+                np.multiply(matrix[j], scale, out=e)
+            np.multiply(e, e, out=square)
+            d2 -= square
+            d2[j] = -math.inf
 
     m = len(picks)
     picks_out = torch.full((1, k), -1, dtype=torch.long)
-    gains_out = torch.ones(1, k, dtype=dtype)
+    gains_out = torch.ones(1, k, dtype=kernel.dtype)
     if m:
         picks_out[0, :m] = torch.tensor(picks, dtype=torch.long)
-        gains_out[0, :m] = torch.tensor(gains, dtype=dtype)
+        gains_out[0, :m] = torch.tensor(gains, dtype=kernel.dtype)
     return picks_out, gains_out
+
+
+def _not_finite(fn: str) -> ValueError:
+    return ValueError(f"{fn}: kernel must be finite (no NaN or inf)")
+
+
+def _negative_diagonal(fn: str) -> ValueError:
+    return ValueError(f"{fn}: kernel must be positive semidefinite, got a negative diagonal entry")
+
+
+def _not_symmetric(fn: str, rtol: float, gap: float) -> ValueError:
+    return ValueError(
+        f"{fn}: kernel must be symmetric (|L_ij - L_ji| <= {rtol:g} * max_i |L_ii|), got a gap of {gap:.3g}"
+    )
 
 
 def check_diagonal(fn: str, diag: torch.Tensor) -> torch.Tensor:
@@ -157,8 +176,8 @@ def check_diagonal(fn: str, diag: torch.Tensor) -> torch.Tensor:
     rtol = SYMMETRY_RTOL[diag.dtype]
     if not bool((torch.isfinite(scale) & (diag >= -rtol * scale.unsqueeze(-1)).all(dim=-1)).all()):
         if not bool(torch.isfinite(scale).all()):
-            raise ValueError(f"{fn}: kernel must be finite (no NaN or inf)")
-        raise ValueError(f"{fn}: kernel must be positive semidefinite, got a negative diagonal entry")
+            raise _not_finite(fn)
+        raise _negative_diagonal(fn)
     return scale
 
 
@@ -183,11 +202,52 @@ def check_read_rows(fn: str, kernel: torch.Tensor, picks: torch.Tensor, scale: t
     worst = gap.amax(dim=(1, 2)) if gap.numel() else scale.new_zeros(batch)  # amax propagates NaN
     if not bool((worst <= rtol * scale).all()):
         if not bool(torch.isfinite(gap).all()):
-            raise ValueError(f"{fn}: kernel must be finite (no NaN or inf)")
-        raise ValueError(
-            f"{fn}: kernel must be symmetric (|L_ij - L_ji| <= {rtol:g} * max_i |L_ii|), "
-            f"got a gap of {gap.max().item():.3g}"
-        )
+            raise _not_finite(fn)
+        raise _not_symmetric(fn, rtol, gap.max().item())
+
+
+#: Rows of the kernel per block of :func:`check_read_rows_numpy`: the block's gap ``[256, k]`` and the
+#: matching slice of the picked rows stay in cache, where one ``[N, k]`` pass reads the picked rows
+#: across, k rows at a time (1.2-1.8x slower at N = 2000, k = 100 and N = 5000, k = 200).
+CHECK_BLOCK = 256
+
+
+def check_diagonal_numpy(fn: str, matrix: np.ndarray, rtol: float) -> float:
+    """:func:`check_diagonal` for one kernel ``[N, N]`` as a NumPy array; returns ``max |L_ii|``."""
+    diag = matrix.diagonal()
+    scale = float(np.abs(diag).max())  # NaN and inf propagate into it
+    if not math.isfinite(scale):
+        raise _not_finite(fn)
+    if not bool((diag >= -rtol * scale).all()):
+        raise _negative_diagonal(fn)
+    return scale
+
+
+def check_read_rows_numpy(fn: str, matrix: np.ndarray, picks: np.ndarray, rtol: float, scale: float) -> None:
+    """:func:`check_read_rows` for one kernel ``[N, N]`` as a NumPy array: the same test and messages.
+
+    The picked rows ``L_j.`` are copied whole; the columns ``L_.j`` are read in blocks of
+    :data:`CHECK_BLOCK` rows, each row left to right in increasing index order. That read, ``N k``
+    entries spread over a large part of the kernel's cache lines once ``k`` is in the hundreds, is
+    the check's cost: half a sweep over the whole kernel or more, as a kernel
+    that has left the cache comes back from memory. A failing block stops the scan; the error is
+    then worked out on all the entries, as :func:`check_read_rows` does.
+    """
+    index = np.sort(picks.clip(min=0))  # padding (-1) checks row 0, as in check_read_rows
+    rows = matrix[index]  # [k, N]: L_j.
+    limit = rtol * scale
+    with np.errstate(all="ignore"):  # inf - inf is NaN, and fails the test as it should
+        for start in range(0, matrix.shape[0], CHECK_BLOCK):
+            gap = matrix[start : start + CHECK_BLOCK, index]  # [block, k]: L_.j
+            gap -= rows[:, start : start + CHECK_BLOCK].T
+            if not float(np.abs(gap, out=gap).max()) <= limit:  # also fails on NaN
+                break
+        else:
+            return
+        gap = np.abs(matrix[:, index] - rows.T)
+    if not bool(np.isfinite(gap).all()):
+        raise _not_finite(fn)
+    raise _not_symmetric(fn, rtol, float(gap.max()))
 
 
 @overload
@@ -262,14 +322,18 @@ def greedy_map(
     eps = check_eps(fn, eps)
     batch_shape = kernel.shape[:-2]
     kernel = kernel.to(compute_dtype(kernel)).reshape(-1, n, n)
-    diag = torch.diagonal(kernel, dim1=-2, dim2=-1)
-    scale = check_diagonal(fn, diag)
     if kernel.shape[0] == 1 and kernel.device.type == "cpu":
-        picks, gains = greedy_single(kernel[0].detach(), k, eps)
+        matrix = kernel[0].detach().resolve_neg().numpy()  # the kernel's own memory: no copy
+        rtol = SYMMETRY_RTOL[kernel.dtype]
+        scale = check_diagonal_numpy(fn, matrix, rtol)
+        picks, gains = greedy_single(kernel[0], k, eps)
+        check_read_rows_numpy(fn, matrix, picks[0].numpy(), rtol, scale)
     else:
+        diag = torch.diagonal(kernel, dim1=-2, dim2=-1)
+        scale = check_diagonal(fn, diag)
         arange = torch.arange(kernel.shape[0], device=kernel.device)
         picks, gains = greedy_core(diag, lambda j: kernel[arange, j], k, eps)
-    check_read_rows(fn, kernel, picks, scale)
+        check_read_rows(fn, kernel, picks, scale)
 
     m = int((picks >= 0).sum(-1).max()) if picks.numel() else 0
     index = picks[:, :m].reshape(*batch_shape, m)
