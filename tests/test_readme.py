@@ -32,3 +32,33 @@ def test_readme_has_examples_and_is_a_front_page():
         assert (ROOT / link).exists(), link
     picture = re.search(r'<img src="([^"]+)"', text).group(1)
     assert (ROOT / picture).exists(), picture
+
+
+def test_the_docs_site_builds_without_warnings(tmp_path):
+    """``mkdocs build --strict``: every page in the navigation, no broken link or anchor (the site CI builds)."""
+    import subprocess
+    import sys
+
+    result = subprocess.run(
+        [sys.executable, "-m", "mkdocs", "build", "--strict", "--site-dir", str(tmp_path / "site")],
+        capture_output=True, text=True, timeout=300, check=False, cwd=ROOT,
+    )  # fmt: skip
+    assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
+    built = {p.parent.name for p in (tmp_path / "site").glob("*/index.html")}
+    assert {p.stem for p in (ROOT / "docs").glob("*.md")} - {"index"} <= built, "a page for every file of docs/"
+
+
+def test_a_broken_docs_link_fails_the_build(tmp_path):
+    """The strict build is a real check: a page linking to a page that is not there does not build."""
+    import shutil
+    import subprocess
+    import sys
+
+    shutil.copytree(ROOT / "docs", tmp_path / "docs")
+    shutil.copy(ROOT / "mkdocs.yml", tmp_path / "mkdocs.yml")
+    (tmp_path / "docs" / "index.md").write_text("# x\n\nSee [the missing page](missing.md).\n")
+    result = subprocess.run(
+        [sys.executable, "-m", "mkdocs", "build", "--strict", "--site-dir", str(tmp_path / "site")],
+        capture_output=True, text=True, timeout=300, check=False, cwd=tmp_path,
+    )  # fmt: skip
+    assert result.returncode != 0 and "missing.md" in result.stdout + result.stderr

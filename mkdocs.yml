@@ -1,0 +1,31 @@
+site_name: torchrl_htse
+site_description: Quality-diversity reinforcement learning for TorchRL (HTSE, DvD-PPO, QD-PPO)
+docs_dir: docs
+strict: true
+theme:
+  name: material
+  features:
+    - content.code.copy
+markdown_extensions:
+  - tables
+  - admonition
+  - toc:
+      permalink: true
+  - pymdownx.superfences
+  - pymdownx.arithmatex:
+      generic: true
+validation:
+  omitted_files: warn
+  absolute_links: warn
+  unrecognized_links: warn
+  anchors: warn
+nav:
+  - Home: index.md
+  - Recipes: recipes.md
+  - What a run leaves: inspecting-runs.md
+  - Results: results.md
+  - Tasks: tasks.md
+  - Your own environment: your-own-environment.md
+  - The method: method.md
+  - DPP selection: dpp.md
+  - Performance: performance.md
