@@ -172,6 +172,9 @@ def test_htse_point_runs_end_to_end_and_resumes(tmp_path):
     header, *rows = [line.split(",") for line in (run / "eval.csv").read_text().splitlines()]
     row = dict(zip(header, next(r for r in rows if r[0] == "2")))
     at_2 = [float(row[f"eval/return_agent{i}"]) for i in range(4)]
+    assert at_2 == pytest.approx(selections[0]["returns"]), "evaluated before selecting: the population it saw"
+    posts = {r[0]: dict(zip(header, r))["post/median_return"] for r in rows}
+    assert posts["2"] != "nan" and posts["4"] == "nan", "the evaluation after a selection in its own columns"
     assert assert_zoo_replays(run / "zoo-2.pt", at_2)["recorded"] == pytest.approx(at_2)
     shown = assert_show(run)
     assert {"best_trajectories.png"} <= shown["figures"] and "embedding_distance" in shown["header"]

@@ -260,5 +260,5 @@ def test_a_zoo_that_is_not_one_is_refused_naming_the_file(tmp_path):
     with pytest.raises(ValueError, match=r"zoo\.pt cannot be read as a zoo"):
         load_population(bad)
     torch.save({"version": 99}, bad)
-    with pytest.raises(ValueError, match="not a zoo of version 1"):
+    with pytest.raises(ValueError, match="not a zoo of version 2"):
         load_population(bad)

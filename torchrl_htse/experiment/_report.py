@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -84,18 +85,33 @@ class PopulationReport:
         self.mutations: list[tuple[int, list[int]]] = []
         self.started = time.perf_counter()
         self.final: Evaluation | None = None  #: the final evaluation, once :meth:`finish` has run
+        self._before: tuple[int, Evaluation, dict[str, Any]] | None = None  # this iteration's pre-selection
 
     def evaluate(self, iteration: int, collector, *, force: bool = False) -> Evaluation | None:
-        """Evaluate and log when ``iteration`` is due (or ``force``); returns the evaluation or None."""
+        """Evaluate and log when ``iteration`` is due (or ``force``); returns the evaluation or None.
+
+        Where a selection came first in this iteration, the row is the trained population's, the one the
+        selection saw (:meth:`snapshot`), and the evaluation after the selection goes in its ``post/``
+        columns (NaN in rows without a selection); the agents kept for the zoo are the trained ones too.
+        """
         cfg = self.run.cfg
+        before, self._before = self._before, None
         if not (force or iteration % cfg.eval_interval == 0 or iteration == cfg.iterations):
             return None
-        evaluation = evaluate_population(collector, self.task, seed=self.eval_seed)
+        after = evaluate_population(collector, self.task, seed=self.eval_seed)
+        selected = before is not None and before[0] == iteration
+        evaluation, policy = (before[1], before[2]) if selected else (after, None)
         self.iterations.append(iteration)
         self.returns.append(evaluation.returns)
-        self.keep_agents(iteration, collector)
+        self.keep_agents(iteration, collector, policy=policy)
         row = {f"eval/{k}": v for k, v in evaluation.metrics.items()}
         row.update({f"eval/return_agent{i}": r for i, r in enumerate(evaluation.returns.tolist())})
+        row.update(
+            {
+                f"post/{k}": after.metrics.get(k, math.nan) if selected else math.nan
+                for k in evaluation.metrics
+            }
+        )
         self.run.log(iteration, row, file="eval.csv")
         m = evaluation.metrics
         shown = {"median": f"{m['median_return']:.1f}"}
@@ -106,20 +122,27 @@ class PopulationReport:
         self.run.set_postfix(**shown)
         return evaluation
 
-    def keep_agents(self, iteration: int, collector) -> Path:
-        """Write the agents' weights (and codes) now as ``checkpoints/agents/<iteration>.pt`` (see :func:`kept_agents`)."""
-        state = {"iteration": iteration, "policy": collector.population.state_dict()}
-        state["codes"] = None if self.codes is None else self.codes().clone()
-        return self.run.save_stage(f"{AGENTS_DIR}/{iteration:06d}", state)
+    def keep_agents(self, iteration: int, collector, *, policy: dict[str, Any] | None = None) -> Path:
+        """Write the agents' weights (and codes) as ``checkpoints/agents/<iteration>.pt`` (see :func:`kept_agents`):
+        ``policy`` (with its codes) where given, else the collector's now."""
+        if policy is None:
+            policy = self._agents_now(collector)
+        return self.run.save_stage(f"{AGENTS_DIR}/{iteration:06d}", {"iteration": iteration, **policy})
+
+    def _agents_now(self, collector) -> dict[str, Any]:
+        state = {k: v.clone() for k, v in collector.population.state_dict().items()}
+        return {"policy": state, "codes": None if self.codes is None else self.codes().clone()}
 
     def snapshot(self, iteration: int, collector) -> Evaluation:
-        """The population's trajectories now (e.g. just before a selection), kept for the figures."""
+        """The population's trajectories now, just before a selection: kept for the figures, and the evaluation
+        that :meth:`evaluate` logs for this iteration (with these agents) where one is due."""
         evaluation = evaluate_population(collector, self.task, seed=self.eval_seed)
         self.snapshots[iteration] = {
             "positions": evaluation.positions,
             "lengths": evaluation.lengths,
             "mutated": [],
         }
+        self._before = (iteration, evaluation, self._agents_now(collector))
         return evaluation
 
     def record_selection(
