@@ -149,7 +149,8 @@ def test_grade_rollout_refuses_what_is_not_a_task():
 
 def test_report_draws_the_intersection_figures(tmp_path):
     rollout = cat_evaluations(scripted("rush", LATE, n=2), scripted("rush", ON_TIME, n=2))
-    collector = SimpleNamespace(evaluate=lambda seed: rollout, eval_env=None)
+    population = torch.nn.Linear(2, 2)  # the agents the report keeps with the evaluation
+    collector = SimpleNamespace(evaluate=lambda seed: rollout, eval_env=None, population=population)
     run = RecipeRun(HTSEConfig(env="intersection", runs=tmp_path, progress=False), "htse")
     assert run.path.name.startswith("htse_intersection-")
     report = PopulationReport(run, INTERSECTION, eval_seed=1)
@@ -160,3 +161,5 @@ def test_report_draws_the_intersection_figures(tmp_path):
     assert summary["routes"] == ["rush", "rush", "collision", "collision"]
     assert summary["final"]["collision_rate"] == 0.5
     assert json.loads((run.path / "summary.json").read_text())["final"]["style_rush"] == 2
+    kept = torch.load(run.path / "checkpoints" / "agents" / "000010.pt", weights_only=False)
+    assert kept["iteration"] == 10 and torch.equal(kept["policy"]["weight"], population.weight)

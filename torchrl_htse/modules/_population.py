@@ -1,8 +1,10 @@
 """N copies of a deterministic TensorDict module with stacked parameters, called once per step.
 
 The population is a batch dimension: the parameters of the N agents are stacked along a leading
-dimension (:meth:`tensordict.TensorDict.from_modules`) and one :func:`torch.vmap` call runs all of
-them, agent ``i`` on entry ``i`` of the input's leading batch dimension. Only deterministic networks
+dimension (:meth:`tensordict.TensorDict.from_modules`) and one call runs all of them, agent ``i`` on
+entry ``i`` of the input's leading batch dimension: batched matrix products for chains of linear
+layers and elementwise modules (:func:`~torchrl_htse.modules._stacked.compile_stacked`), one
+:func:`torch.vmap` call for any other network. Only deterministic networks
 are vmapped (the one that outputs ``loc``/``scale``, or a critic): sampling happens outside, in a
 :class:`~torchrl.modules.ProbabilisticActor`, because vmapping a sampling actor fails with
 ``randomness="different"`` and gives every agent the same noise with ``randomness="same"``.
@@ -22,6 +24,7 @@ from torchrl.modules import ProbabilisticActor, TanhNormal
 
 from torchrl_htse._keys import ACTION, ACTION_LOG_PROB
 from torchrl_htse.modules._replay_scored_actor import ReplayScoredActor, tanh_normal_kwargs
+from torchrl_htse.modules._stacked import StackedPlan, compile_stacked
 
 __all__ = ["PopulationModule", "make_population_actor"]
 
@@ -31,7 +34,9 @@ class PopulationModule(TensorDictModuleBase):
 
     Agent ``i`` reads and writes entry ``i`` of the input's leading batch dimension, so an input of
     batch size ``[N, E]`` (E environments per agent), ``[N, B]`` (a minibatch per agent) or
-    ``[N, E, T]`` (a collected batch) is processed in a single :func:`torch.vmap` call. The N sets of
+    ``[N, E, T]`` (a collected batch) is processed in a single call: batched matrix products over
+    the stacked weights when the module is a chain of ``nn.Linear`` layers and elementwise modules
+    (see :attr:`stacked_plan`), else one :func:`torch.vmap` call. The N sets of
     parameters and buffers live in :attr:`params`, a :class:`~tensordict.nn.TensorDictParams` of
     batch size ``[N]``; their gradients are stacked the same way, so one optimiser step updates all
     agents and agent ``i``'s loss only reaches ``params[i]``.
@@ -89,6 +94,7 @@ class PopulationModule(TensorDictModuleBase):
         # The template is kept out of the registered submodules so that its own parameters do not
         # show up in .parameters() (the optimiser must only see the stacked ones).
         self.__dict__["_template"] = copy.deepcopy(modules[0])
+        self.__dict__["_plan"] = compile_stacked(self._template, self.params)
 
     @classmethod
     def from_factory(cls, factory: Callable[[], TensorDictModuleBase], num_agents: int) -> PopulationModule:
@@ -124,6 +130,15 @@ class PopulationModule(TensorDictModuleBase):
         """The single-agent module the stacked parameters are loaded into (its own values are unused)."""
         return self._template
 
+    @property
+    def stacked_plan(self) -> StackedPlan | None:
+        """The module as batched matrix products over :attr:`params`, or None (then calls are vmapped).
+
+        ``plan(self.params, *inputs)`` takes one ``[N, M, F]`` tensor per in_key and returns one
+        ``[N, M, F']`` tensor per out_key: what :meth:`forward` computes, on plain tensors.
+        """
+        return self._plan
+
     def _call_agent(self, params: TensorDictBase, tensordict: TensorDictBase) -> TensorDictBase:
         with params.to_module(self._template):
             return self._template(tensordict)
@@ -146,6 +161,8 @@ class PopulationModule(TensorDictModuleBase):
                 f"got batch_size={list(tensordict.batch_size)}. Lay the data out as [N, ...] "
                 "(agent first), e.g. an environment of batch size [N, E]."
             )
+        if self._plan is not None and self._stacked_forward(tensordict):
+            return tensordict
         inputs = tensordict.select(*self.in_keys, strict=True)
         if inputs._has_names():
             inputs.names = None  # vmap does not accept named dimensions; this is a shallow copy
@@ -156,6 +173,18 @@ class PopulationModule(TensorDictModuleBase):
         for key in self.out_keys:
             tensordict.set(key, outputs.get(key))
         return tensordict
+
+    def _stacked_forward(self, tensordict: TensorDictBase) -> bool:
+        """Runs :attr:`stacked_plan` if every input is ``[N, *batch, F]``; False leaves it to vmap."""
+        batch = tensordict.batch_size
+        inputs = [tensordict.get(key) for key in self.in_keys]
+        if any(x.dim() != len(batch) + 1 for x in inputs):
+            return False
+        n = self.num_agents
+        outputs = self._plan(self.params, *(x.reshape(n, -1, x.shape[-1]) for x in inputs))
+        for key, value in zip(self.out_keys, outputs, strict=True):
+            tensordict.set(key, value.reshape(*batch, value.shape[-1]))
+        return True
 
     # ----------------------------------------------------------------- per-agent operations
     def _check_index(self, agent: int) -> int:

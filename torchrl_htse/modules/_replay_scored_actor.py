@@ -3,7 +3,10 @@
 from __future__ import annotations
 
 from tensordict import TensorDictBase
-from torchrl.modules import ProbabilisticActor
+from tensordict.nn import InteractionType, interaction_type
+from torchrl.modules import ProbabilisticActor, TanhNormal
+
+from torchrl_htse.modules._tanh_normal import TanhNormalMath
 
 __all__ = ["LOC_BOUND", "ReplayScoredActor", "tanh_normal_kwargs"]
 
@@ -49,6 +52,9 @@ class ReplayScoredActor(ProbabilisticActor):
     :class:`~torchrl.objectives.ClipPPOLoss` computes at the first epoch: the ratio starts at 1 for every
     sample. Arguments are those of :class:`~torchrl.modules.ProbabilisticActor`.
 
+    With a TanhNormal (the policies here), sampling runs on plain tensors (:class:`TanhNormalMath`: the same
+    draws, actions and log-probabilities as the distribution, without building it twice per call).
+
     Examples:
         >>> import torch
         >>> from tensordict import TensorDict
@@ -66,9 +72,27 @@ class ReplayScoredActor(ProbabilisticActor):
         True
     """
 
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        sampler = self.module[-1]
+        plain = (
+            sampler.distribution_class is TanhNormal
+            and list(sampler.dist_keys) == ["loc", "scale"]
+            and sampler.num_samples is None
+            and sampler._generator is None
+            and sampler._generator_key is None
+        )
+        #: the TanhNormal's math when sampling can skip the distribution object, else None
+        self._tanh_normal = TanhNormalMath.from_kwargs(sampler.distribution_kwargs) if plain else None
+
     def forward(
         self, tensordict: TensorDictBase = None, tensordict_out: TensorDictBase | None = None, **kwargs
     ):
+        sampler = self.module[-1]
+        random = (interaction_type() or sampler.default_interaction_type) is InteractionType.RANDOM
+        if self._tanh_normal is not None and random and sampler.return_log_prob:
+            if tensordict_out is None and not kwargs and tensordict is not None:
+                return self._sample(tensordict)
         out = super().forward(tensordict, tensordict_out, **kwargs)
         sampler = self.module[-1]
         key = sampler.log_prob_key
@@ -77,3 +101,17 @@ class ReplayScoredActor(ProbabilisticActor):
             (action_key,) = sampler.dist_sample_keys
             out.set(key, dist.log_prob(out.get(action_key).clone()))
         return out
+
+    def _sample(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """Runs the networks, then samples and scores a TanhNormal action with :class:`TanhNormalMath`."""
+        for module in self.module[:-1]:
+            tensordict = module(tensordict)
+        sampler, math = self.module[-1], self._tanh_normal
+        loc_key, scale_key = sampler.in_keys
+        scale = tensordict.get(scale_key)
+        location = math.location(tensordict.get(loc_key))
+        action = math.sample(location, scale)
+        (action_key,) = sampler.dist_sample_keys
+        tensordict.set(action_key, action)
+        tensordict.set(sampler.log_prob_key, math.log_prob(location, scale, *math.pre_image(action)))
+        return tensordict

@@ -94,24 +94,52 @@ class PopulationAdam(torch.optim.Optimizer):
             with torch.enable_grad():
                 loss = closure()
         for group in self.param_groups:
-            beta1, beta2 = group["betas"]
-            for p in group["params"]:
-                if p.grad is None:
-                    continue
-                if p.grad.is_sparse:
-                    raise ValueError("params: sparse gradients are not supported.")
-                state = self._state(p)
-                state["step"] += 1
-                view = (self.num_agents,) + (1,) * (p.dim() - 1)
-                step = state["step"].to(p.dtype).view(view)
-                bias1 = 1 - beta1**step
-                bias2 = 1 - beta2**step
-                exp_avg, exp_avg_sq = state["exp_avg"], state["exp_avg_sq"]
-                exp_avg.lerp_(p.grad, 1 - beta1)
-                exp_avg_sq.mul_(beta2).addcmul_(p.grad, p.grad, value=1 - beta2)
-                denom = (exp_avg_sq.sqrt() / bias2.sqrt()).add_(group["eps"])
-                p.addcdiv_(exp_avg, denom * bias1, value=-group["lr"])
+            params = [p for p in group["params"] if p.grad is not None]
+            if any(p.grad.is_sparse for p in params):
+                raise ValueError("params: sparse gradients are not supported.")
+            if params:
+                self._update(group, params)
         return loss
+
+    def _update(self, group: dict, params: list[torch.Tensor]) -> None:
+        """Adam on ``params`` with one multi-tensor operation per step of the formula.
+
+        Per parameter and agent this is ``m = lerp(m, g, 1 - beta1)``, ``v = beta2 v + (1 - beta2) g^2``,
+        ``p -= lr m / ((sqrt(v) / sqrt(1 - beta2^t) + eps) (1 - beta1^t))``, with ``t`` the agent's step.
+        """
+        beta1, beta2 = group["betas"]
+        states = [self._state(p) for p in params]
+        grads = [p.grad for p in params]
+        exp_avgs = [state["exp_avg"] for state in states]
+        exp_avg_sqs = [state["exp_avg_sq"] for state in states]
+        steps = [state["step"] for state in states]
+        torch._foreach_add_(steps, 1)
+        bias1, bias2_sqrt = self._bias_corrections(params, steps, beta1, beta2)
+        torch._foreach_lerp_(exp_avgs, grads, 1 - beta1)
+        torch._foreach_mul_(exp_avg_sqs, beta2)
+        torch._foreach_addcmul_(exp_avg_sqs, grads, grads, value=1 - beta2)
+        denoms = torch._foreach_sqrt(exp_avg_sqs)
+        torch._foreach_div_(denoms, bias2_sqrt)
+        torch._foreach_add_(denoms, group["eps"])
+        torch._foreach_mul_(denoms, bias1)
+        torch._foreach_addcdiv_(params, exp_avgs, denoms, value=-group["lr"])
+
+    def _bias_corrections(
+        self, params: list[torch.Tensor], steps: list[torch.Tensor], beta1: float, beta2: float
+    ) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
+        """Per parameter, ``1 - beta1^t`` and ``sqrt(1 - beta2^t)`` of every agent, shaped to broadcast over it."""
+        stacked = torch.stack(steps)
+        bias1, bias2_sqrt = [], []
+        by_dtype: dict[torch.dtype, tuple[torch.Tensor, torch.Tensor]] = {}
+        for k, p in enumerate(params):
+            if p.dtype not in by_dtype:
+                t = stacked.to(p.dtype)
+                by_dtype[p.dtype] = (1 - beta1**t, (1 - beta2**t).sqrt())
+            first, second = by_dtype[p.dtype]
+            view = (self.num_agents,) + (1,) * (p.dim() - 1)
+            bias1.append(first[k].view(view))
+            bias2_sqrt.append(second[k].view(view))
+        return bias1, bias2_sqrt
 
     @torch.no_grad()
     def reset_agent(self, agent: int) -> None:
@@ -176,6 +204,9 @@ def clip_grad_norm_per_agent(
     sq = torch.stack([g.reshape(num_agents, -1).pow(2).sum(1) for g in grads]).sum(0)
     norms = sq.sqrt()
     scale = (max_norm / (norms + 1e-6)).clamp(max=1.0)
+    views: dict[tuple[int, torch.dtype], torch.Tensor] = {}
     for g in grads:
-        g.mul_(scale.view((num_agents,) + (1,) * (g.dim() - 1)).to(g.dtype))
+        if (g.dim(), g.dtype) not in views:
+            views[g.dim(), g.dtype] = scale.view((num_agents,) + (1,) * (g.dim() - 1)).to(g.dtype)
+    torch._foreach_mul_(grads, [views[g.dim(), g.dtype] for g in grads])
     return norms

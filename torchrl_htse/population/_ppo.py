@@ -5,7 +5,10 @@ the whole population: actor and critic are :class:`~torchrl_htse.modules.Populat
 networks (stacked parameters, vmapped), the batch keeps its leading agent dimension
 ``[N, minibatch]``, and the loss is reduced per agent. Agents stay independent: agent ``i``'s loss
 depends only on agent ``i``'s data and parameters, advantages are normalised per agent, gradients
-are clipped per agent and the optimiser (:class:`PopulationAdam`) keeps per-agent state.
+are clipped per agent and the optimiser (:class:`PopulationAdam`) keeps per-agent state. For the usual
+set-up (MLP actors and critics, TanhNormal policy, no entropy bonus or extra loss) the minibatch losses
+are computed on plain tensors instead (:class:`~torchrl_htse.population._fused.FusedClipPPO`): the
+same numbers as ClipPPOLoss's, several times faster.
 
 Two optional pieces let the baselines reuse this update: an ``extra_loss`` evaluated on every
 minibatch and added to the population loss (DvD-PPO's log-determinant term, which couples the
@@ -27,6 +30,7 @@ from torchrl.objectives.value import GAE
 from torchrl_htse._keys import ACTION, ACTION_LOG_PROB, DONE, MASK, NEXT, REWARD, TERMINATED
 from torchrl_htse.modules import find_population_module
 
+from ._fused import FusedClipPPO
 from ._optim import PopulationAdam, clip_grad_norm_per_agent
 from ._shared_critic import SharedCritic
 from ._stats import episode_returns
@@ -68,6 +72,9 @@ _STAT_KEYS = frozenset(
 
 #: A population-level loss term: minibatch ``[N, B]`` -> a scalar, or a tensordict of scalar ``loss_*`` entries.
 ExtraLoss = Callable[[TensorDictBase], "torch.Tensor | TensorDictBase"]
+
+#: A minibatch's per-agent losses ``[N]`` and extra-loss terms, from its sample indices.
+_MinibatchLosses = Callable[[torch.Tensor], tuple[dict[str, torch.Tensor], dict[str, torch.Tensor]]]
 
 
 class PopulationPPO(nn.Module):
@@ -241,6 +248,13 @@ class PopulationPPO(nn.Module):
         self.optimizer = PopulationAdam(params, n, lr=lr)
         self._params = params
         self.num_updates = 0
+        #: ClipPPOLoss's losses computed on plain tensors where the set-up allows (see :mod:`._fused`);
+        #: None: every minibatch goes through :attr:`loss_module`.
+        self._fused = (
+            None
+            if extra_loss is not None
+            else FusedClipPPO.build(self.loss_module, actor, self.actor_population, critic)
+        )
 
     # ------------------------------------------------------------------ update
     def _check_batch(self, data: TensorDictBase) -> None:
@@ -302,6 +316,31 @@ class PopulationPPO(nn.Module):
         with torch.no_grad():
             self.advantage_module(data)
         flat = data.reshape(n, -1)
+        sums, extra_sums, steps = self._epochs(flat.batch_size[1], self._minibatch_losses(flat))
+        self._check_finite_result(sums)
+        self.num_updates += 1
+        stats = {k: v / steps for k, v in sums.items()}
+        stats.update({k: (v / steps).expand(n).clone() for k, v in extra_sums.items()})
+        stats.update(self._policy_stats(flat))
+        stats["explained_variance"] = _explained_variance(flat)
+        stats["return"] = episode_returns(data)
+        stats["reward"] = data.get((NEXT, REWARD)).reshape(n, -1).mean(-1).detach()
+        return TensorDict(stats, batch_size=[n])
+
+    def _minibatch_losses(self, flat: TensorDictBase) -> _MinibatchLosses:
+        """How a minibatch's losses are computed: fused on one tensor of rows where possible, else by the loss module."""
+        fused = None if self._fused is None else self._fused.rows(flat)
+        if fused is None:
+            return self._loss_module_losses(flat)
+        rows, columns = fused
+
+        def losses(idx: torch.Tensor) -> tuple[dict[str, torch.Tensor], dict[str, torch.Tensor]]:
+            return self._fused.losses(rows[:, idx], columns), {}
+
+        return losses
+
+    def _loss_module_losses(self, flat: TensorDictBase) -> _MinibatchLosses:
+        """Per-agent losses of a minibatch (by sample index) through :attr:`loss_module` and ``extra_loss``."""
         # Minibatches only carry what the loss reads (indexing every entry costs time).
         keys = self.loss_module.tensor_keys
         critic_keys = (
@@ -318,47 +357,55 @@ class PopulationPPO(nn.Module):
             keys.value,
         }
         train = flat.select(*needed, strict=False)
-        num_samples = flat.batch_size[1]
+        n = self.num_agents
+
+        def losses(idx: torch.Tensor) -> tuple[dict[str, torch.Tensor], dict[str, torch.Tensor]]:
+            minibatch = train[:, idx]
+            out = self.loss_module(minibatch)
+            per_agent = {k: v.reshape(n, -1).mean(-1) for k, v in out.items() if k.startswith("loss_")}
+            extra = self._extra_terms(minibatch) if self.extra_loss is not None else {}
+            return per_agent, extra
+
+        return losses
+
+    def _epochs(
+        self, num_samples: int, losses: _MinibatchLosses
+    ) -> tuple[dict[str, torch.Tensor], dict[str, torch.Tensor], int]:
+        """``num_epochs`` passes of minibatch gradient steps; returns the summed statistics and the step count."""
+        n = self.num_agents
         mb = min(self.minibatch_size, num_samples)
         sums = {k: torch.zeros(n) for k in ("loss_objective", "loss_critic", "loss_entropy", "grad_norm")}
         extra_sums: dict[str, torch.Tensor] = {}
         steps = 0
-        limit = float("inf") if self.max_grad_norm is None else self.max_grad_norm
         for _ in range(self.num_epochs):
             perm = torch.randperm(num_samples, generator=self.generator)
             for idx in perm.split(mb):
-                minibatch = train[:, idx]
-                out = self.loss_module(minibatch)
-                per_agent = {k: v.reshape(n, -1).mean(-1) for k, v in out.items() if k.startswith("loss_")}
+                per_agent, extra = losses(idx)
                 loss = sum(per_agent.values()).sum()
-                if self.extra_loss is not None:
-                    extra = self._extra_terms(minibatch)
+                if extra:
                     loss = loss + sum(v for k, v in extra.items() if k.startswith("loss_"))
                     for k, v in extra.items():
                         extra_sums[k] = extra_sums.get(k, 0.0) + v.detach()
-                self.optimizer.zero_grad(set_to_none=True)
-                if self.critic_optimizer is not None:
-                    self.critic_optimizer.zero_grad(set_to_none=True)
-                loss.backward()
-                norms = clip_grad_norm_per_agent(self._params, limit, n)
-                self.optimizer.step()
-                if self.critic_optimizer is not None:
-                    clip_grad_norm_per_agent(self._critic_params, limit, self.shared_critic.num_groups)
-                    self.critic_optimizer.step()
-                for k in ("loss_objective", "loss_critic", "loss_entropy"):
-                    if k in per_agent:
-                        sums[k] += per_agent[k].detach()
-                sums["grad_norm"] += norms
+                sums["grad_norm"] += self._gradient_step(loss)
+                for k, v in per_agent.items():
+                    if k in sums:
+                        sums[k] += v.detach()
                 steps += 1
-        self._check_finite_result(sums)
-        self.num_updates += 1
-        stats = {k: v / steps for k, v in sums.items()}
-        stats.update({k: (v / steps).expand(n).clone() for k, v in extra_sums.items()})
-        stats.update(self._policy_stats(flat))
-        stats["explained_variance"] = _explained_variance(flat)
-        stats["return"] = episode_returns(data)
-        stats["reward"] = data.get((NEXT, REWARD)).reshape(n, -1).mean(-1).detach()
-        return TensorDict(stats, batch_size=[n])
+        return sums, extra_sums, steps
+
+    def _gradient_step(self, loss: torch.Tensor) -> torch.Tensor:
+        """Backward pass, per-agent clipping and one optimiser step; returns the per-agent norms before clipping."""
+        limit = float("inf") if self.max_grad_norm is None else self.max_grad_norm
+        self.optimizer.zero_grad(set_to_none=True)
+        if self.critic_optimizer is not None:
+            self.critic_optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        norms = clip_grad_norm_per_agent(self._params, limit, self.num_agents)
+        self.optimizer.step()
+        if self.critic_optimizer is not None:
+            clip_grad_norm_per_agent(self._critic_params, limit, self.shared_critic.num_groups)
+            self.critic_optimizer.step()
+        return norms
 
     def _check_finite_inputs(self, data: TensorDictBase) -> None:
         n = self.num_agents
