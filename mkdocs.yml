@@ -2,6 +2,9 @@ site_name: torchrl_htse
 site_description: Quality-diversity reinforcement learning for TorchRL (HTSE, DvD-PPO, QD-PPO)
 docs_dir: docs
 strict: true
+# the benchmarks' generated tables, included by the pages that discuss them
+not_in_nav: |
+  /generated/
 theme:
   name: material
   features:
@@ -12,6 +15,9 @@ markdown_extensions:
   - toc:
       permalink: true
   - pymdownx.superfences
+  - pymdownx.snippets:
+      base_path: [docs]
+      check_paths: true
   - pymdownx.arithmatex:
       generic: true
 validation:

@@ -62,3 +62,18 @@ def test_a_broken_docs_link_fails_the_build(tmp_path):
         capture_output=True, text=True, timeout=300, check=False, cwd=tmp_path,
     )  # fmt: skip
     assert result.returncode != 0 and "missing.md" in result.stdout + result.stderr
+
+
+def test_the_benchmark_pages_are_generated_from_their_results(tmp_path):
+    """Every ``benchmarks/results/*.json`` has its generated page, up to date, and the docs include it."""
+    import sys
+
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    from _results import write_page
+
+    included = "".join(p.read_text() for p in (ROOT / "docs").glob("*.md"))
+    for result in sorted((ROOT / "benchmarks" / "results").glob("*.json")):
+        page = ROOT / "docs" / "generated" / f"{result.stem}.md"
+        assert page.exists(), f"{page.name}: run python benchmarks/_results.py"
+        assert write_page(result, tmp_path).read_text() == page.read_text(), f"{page.name} is stale"
+        assert f'--8<-- "generated/{result.stem}.md"' in included, f"no page includes {page.name}"
