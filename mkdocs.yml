@@ -35,3 +35,4 @@ nav:
   - The method: method.md
   - DPP selection: dpp.md
   - Performance: performance.md
+  - Scale-out on Ray: scale-out.md

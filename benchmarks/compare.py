@@ -1,13 +1,16 @@
 """HTSE against DvD-PPO and QD-PPO on one task, with the same PPO budget (paper Fig. 3 and its table).
 
-Every seed of every method is one subprocess of its recipe (``recipes/htse_point.py``,
-``recipes/dvd_ppo.py``, ``recipes/qd_ppo.py``, each with ``--env``: any task, ``gym:<id>`` included), run one after the other (``--jobs 2``: two at a time), each in its own folder:
+Every seed of every method is one run of its recipe (``recipes/htse_point.py``, ``recipes/dvd_ppo.py``,
+``recipes/qd_ppo.py``, each with ``--env``: any task, ``gym:<id>`` included), run as a
+:mod:`torchrl_htse.study`: one after the other, ``--jobs 2`` two at a time, or ``--ray [ADDRESS]`` each a
+Ray task (``--num-cpus`` per run) on a cluster or on a local one. Whichever, each run has its own folder:
 
     <out-dir>/runs/<method>/seed<s>/<recipe>-<time>/   (the recipe's run directory)
     <out-dir>/runs/<method>/seed<s>/log.txt            (its stdout and stderr)
 
 A run whose ``summary.json`` exists is not run again, and a run directory without one is resumed
-(``--resume``), so an interrupted comparison continues where it stopped. Then it writes:
+(``--resume``), so an interrupted comparison continues where it stopped; a run that fails is retried from
+its checkpoint (``--retries``, default 2) and then reported, and the others go on. Then it writes:
 
 * ``median_agent_curve.png`` (Fig. 3a): per method, at each evaluation iteration, the median over seeds
   of each seed's median-agent return (``eval/median_return`` of ``eval.csv``), with a 95% percentile
@@ -29,6 +32,8 @@ its selections) are not training frames and are not counted.
     python benchmarks/compare.py --help
     python benchmarks/compare.py --env point --seeds 5
     python benchmarks/compare.py --env point --seeds 5 --iterations 100
+    python benchmarks/compare.py --env point --seeds 5 --ray              # a local Ray cluster
+    python benchmarks/compare.py --env point --seeds 5 --ray HEAD:6379    # a running one (docs/scale-out.md)
     python benchmarks/compare.py --env gym:PointMaze_UMaze-v3 --position-key achieved_goal --success-key success
     python benchmarks/compare.py --table-only --out-dir benchmarks/results/compare_point
 """
@@ -40,10 +45,7 @@ import csv
 import json
 import math
 import statistics
-import subprocess
 import sys
-import time
-from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -60,6 +62,16 @@ from _results import write_results
 from torchrl_htse.htse import HTSEConfig
 from torchrl_htse.metrics import signed_log
 from torchrl_htse.plotting import save_figure
+from torchrl_htse.study import (
+    WALL_TIME,
+    RunSpec,
+    Study,
+    StudyReport,
+    add_study_arguments,
+    backend_from_args,
+    find_run,
+    run_study,
+)
 from torchrl_htse.tasks import resolve_task
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -86,8 +98,6 @@ TABLE_METRICS: tuple[tuple[str, str], ...] = (
     ("vendi_score", "Vendi score"),
 )
 BOOTSTRAP_SAMPLES = 2000
-#: per seed folder: the recipe's process wall time, summed over resumes (written by :func:`run_one`)
-WALL_TIME = "wall_time.json"
 
 
 #: the recipe of each method; every recipe takes ``--env`` and the task's gym options
@@ -115,79 +125,35 @@ def flags(values: dict[str, Any]) -> list[str]:
     return out
 
 
-def relative_to_root(path: Path) -> Path:
-    """``path`` relative to the repository (the recipes' working directory) when it lies inside it."""
-    try:
-        return path.resolve().relative_to(ROOT)
-    except ValueError:
-        return path
-
-
 def seed_dir(out_dir: Path, method: str, seed: int) -> Path:
     return out_dir / "runs" / method / f"seed{seed}"
 
 
-def find_run(folder: Path) -> Path | None:
-    """The recipe's run directory under ``folder`` (the newest one holding config.json), or None."""
-    runs = sorted(p.parent for p in folder.glob("*/config.json"))
-    return runs[-1] if runs else None
-
-
-def run_one(
-    method: str,
+def run_specs(
     env: str,
-    seed: int,
-    budget: dict[str, Any],
+    seeds: int,
+    methods: list[str],
+    budgets: dict[str, dict[str, Any]],
     out_dir: Path,
     task_options: dict[str, Any] | None = None,
-) -> Path:
-    """Run (or resume, or skip) one seed of one method; returns its run directory.
+) -> list[RunSpec]:
+    """Every (method, seed) run of the comparison, seed by seed; ``budgets[method]`` are its budget flags.
 
-    Raises:
-        RuntimeError: if the recipe fails, or an existing run was made with another budget.
+    An existing run made with another budget is refused (:meth:`torchrl_htse.study.Study.check`).
     """
-    folder = seed_dir(out_dir, method, seed)
-    run = find_run(folder)
-    if run is not None:
-        config = json.loads((run / "config.json").read_text())
-        differ = {k: (config.get(k), v) for k, v in budget.items() if config.get(k) != v}
-        if differ:
-            raise RuntimeError(
-                f"{run} was run with another budget (saved, asked): {differ}; use another --out-dir"
-            )
-        if (run / "summary.json").exists():
-            print(f"{method} seed {seed}: done already ({run.name})")
-            return run
-    folder.mkdir(parents=True, exist_ok=True)
-    script = recipe_script(method)
-    if run is not None:  # interrupted: continue from its last checkpoint with its saved config
-        command = [sys.executable, str(script), "--resume", str(relative_to_root(run)), "--no-progress"]
-    else:
-        extra = ["--env", env, *flags({k: v for k, v in (task_options or {}).items() if v is not None})]
-        command = [
-            sys.executable,
-            str(script),
-            *extra,
-            "--runs",
-            str(relative_to_root(folder)),  # saved in config.json and summary.json: keep it portable
-            "--seed",
-            str(seed),
-            "--no-progress",
-            *flags(budget),
-        ]
-    print(f"{method} seed {seed}: {'resuming' if run else 'running'} {script.name}", flush=True)
-    started = time.perf_counter()
-    with open(folder / "log.txt", "a") as log:
-        result = subprocess.run(command, stdout=log, stderr=subprocess.STDOUT, cwd=ROOT, check=False)
-    tail = (folder / "log.txt").read_text().strip().splitlines()[-20:]
-    if result.returncode != 0:
-        raise RuntimeError(f"{method} seed {seed} failed ({folder / 'log.txt'}):\n" + "\n".join(tail))
-    elapsed = time.perf_counter() - started
-    wall = folder / WALL_TIME
-    previous = json.loads(wall.read_text())["wall_time_s"] if wall.exists() else 0.0
-    wall.write_text(json.dumps({"wall_time_s": previous + elapsed}) + "\n")
-    print(f"  {elapsed:.0f} s: {tail[-1] if tail else ''}", flush=True)
-    return find_run(folder)
+    extra = ["--env", env, *flags({k: v for k, v in (task_options or {}).items() if v is not None})]
+    return [
+        RunSpec(
+            f"{method} seed {seed}",
+            recipe_script(method),
+            seed_dir(out_dir, method, seed),
+            args=(*extra, "--seed", str(seed), *flags(budgets[method])),
+            expect=budgets[method],
+        )
+        for seed in range(seeds)
+        for method in METHODS
+        if method in methods
+    ]
 
 
 # -- reading runs --------------------------------------------------------------------------------------
@@ -352,7 +318,7 @@ def _frames(row: dict[str, Any]) -> str:
     return text
 
 
-def markdown_table(rows: list[dict[str, Any]], env: str, jobs: int = 1) -> str:
+def markdown_table(rows: list[dict[str, Any]], env: str, jobs: int = 1, nodes: int = 1) -> str:
     """The table as markdown, with a line on what it was measured on."""
     header = [
         "method",
@@ -393,7 +359,12 @@ def markdown_table(rows: list[dict[str, Any]], env: str, jobs: int = 1) -> str:
             if all(row["process_wall_time"] for row in rows)
             else "partly from the runs' summary.json, which counts from the start of PPO training only, "
         )
-        + ("one run at a time." if jobs == 1 else f"up to {jobs} runs at a time on the same cores."),
+        + (
+            "one run at a time."
+            if jobs == 1
+            else f"up to {jobs} runs at a time "
+            + ("on the same cores." if nodes == 1 else f"on {nodes} nodes of a Ray cluster.")
+        ),
     ]
     return "\n".join(lines) + "\n"
 
@@ -419,8 +390,10 @@ def aggregate(out_dir: Path, env: str, figure_seed: int | None) -> list[dict[str
         plot_best5_side_by_side(results, seed, out_dir / "best5_trajectories.png")
     rows = table_rows(results)
     jobs_file = out_dir / "jobs.json"
-    jobs = json.loads(jobs_file.read_text())["jobs"] if jobs_file.exists() else 1
-    (out_dir / "table.md").write_text(markdown_table(rows, env, jobs))
+    record = json.loads(jobs_file.read_text()) if jobs_file.exists() else {}
+    (out_dir / "table.md").write_text(
+        markdown_table(rows, env, record.get("jobs", 1), record.get("nodes", 1))
+    )
     print(f"wrote {out_dir / 'table.md'}")
     json_rows = [
         {**row, "runs": [str(results[row["method"]][s]["run"].relative_to(out_dir)) for s in row["seeds"]]}
@@ -459,12 +432,6 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         help="methods to run (default: all); the table always shows every method with finished runs",
     )
     parser.add_argument(
-        "--jobs",
-        type=int,
-        default=1,
-        help="runs at a time (default: 1; more share the cores and slow each run)",
-    )
-    parser.add_argument(
         "--figure-seed", type=int, default=None, help="seed of the best-5 figure (default: the first)"
     )
     budget = parser.add_argument_group("budget (default: the HTSE recipe's)")
@@ -475,6 +442,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     budget.add_argument(
         "--checkpoint-interval", type=int, default=None, help="every method (default: the recipes')"
     )
+    add_study_arguments(parser)
     return parser.parse_args(argv)
 
 
@@ -493,32 +461,36 @@ def main(argv: list[str] | None = None) -> None:
         if args.checkpoint_interval is not None:
             shared["checkpoint_interval"] = args.checkpoint_interval
         htse = {**shared, **{k: chosen[k] for k in HTSE_ONLY}}
-        tasks = [(method, seed) for seed in range(args.seeds) for method in METHODS if method in args.methods]
-        with ThreadPoolExecutor(max_workers=args.jobs) as pool:  # each run is its own process
-            futures = [
-                pool.submit(
-                    run_one,
-                    method,
-                    args.env,
-                    seed,
-                    htse if method == "HTSE" else shared,
-                    out_dir,
-                    task_options,
-                )
-                for method, seed in tasks
-            ]
-            for future in futures:
-                future.result()
-        record_jobs(out_dir, args.jobs)
+        budgets = {method: htse if method == "HTSE" else shared for method in METHODS}
+        try:
+            backend = backend_from_args(args)
+            study = Study(
+                run_specs(args.env, args.seeds, args.methods, budgets, out_dir, task_options), root=ROOT
+            )
+            report = run_study(study, backend, retries=args.retries, progress=not args.no_progress)
+        except ValueError as error:
+            raise SystemExit(f"error: {error}") from None
+        record_jobs(out_dir, report)
+        if report.failed:
+            if len(report.failed) < len(report.results):
+                aggregate(out_dir, args.env, args.figure_seed)
+            raise SystemExit(
+                f"{len(report.failed)} run(s) failed, the table has the others: "
+                + "; ".join(f"{r.spec.name} ({r.spec.folder / 'log.txt'})" for r in report.failed)
+            )
     aggregate(out_dir, args.env, args.figure_seed)
 
 
-def record_jobs(out_dir: Path, jobs: int) -> None:
-    """Remember the largest number of runs that shared the machine (their wall times depend on it)."""
+def record_jobs(out_dir: Path, report: StudyReport) -> None:
+    """Remember the most runs that ran at once and on how many nodes (their wall times depend on it)."""
     path = out_dir / "jobs.json"
-    previous = json.loads(path.read_text())["jobs"] if path.exists() else 1
+    previous = json.loads(path.read_text()) if path.exists() else {}
     out_dir.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps({"jobs": max(previous, jobs)}) + "\n")
+    record = {
+        "jobs": max(previous.get("jobs", 1), report.most_at_once),
+        "nodes": max(previous.get("nodes", 1), report.backend["nodes"]),
+    }
+    path.write_text(json.dumps(record) + "\n")
 
 
 if __name__ == "__main__":

@@ -1,0 +1,226 @@
+"""Studies on Ray: the same numbers as sequential runs, a killed worker resumed, a failing run reported.
+
+One local Ray cluster (2 CPUs) serves the module; ``benchmarks/compare.py --ray ADDRESS`` connects to it as
+a second driver would to any running cluster.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+import ray
+
+from torchrl_htse.study import RayBackend, RunSpec, Study, run_study
+
+ROOT = Path(__file__).resolve().parents[1]
+DVD = ROOT / "recipes" / "dvd_ppo.py"
+#: the budget of tests/test_compare.py; a checkpoint at the start of PPO and at its end
+TINY = [
+    "--num-agents", "4", "--envs-per-agent", "2", "--steps-per-iteration", "40", "--iterations", "2",
+    "--eval-interval", "1", "--checkpoint-interval", "2",
+]  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def ray_address():
+    """A local Ray cluster for the module: its address, for drivers in other processes too."""
+    context = ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    yield context.address_info["gcs_address"]
+    ray.shutdown()
+
+
+def run_compare(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, str(ROOT / "benchmarks" / "compare.py"), "--methods", "DvD-PPO", "--no-progress", *args],
+        capture_output=True, text=True, timeout=300, check=False, cwd=ROOT,
+    )  # fmt: skip
+
+
+def final(folder: Path) -> dict:
+    (summary,) = folder.glob("*/summary.json")
+    return json.loads(summary.read_text())["final"]
+
+
+def layout(out: Path) -> set[str]:
+    """Every file under ``out/runs``, the run directory's time stamp taken out."""
+    return {
+        re.sub(r"-\d{8}-\d{6}[^/]*", "-<time>", str(p.relative_to(out))) for p in (out / "runs").rglob("*")
+    }
+
+
+@pytest.fixture(scope="module")
+def sequential(tmp_path_factory) -> Path:
+    """Two seeds of DvD-PPO through benchmarks/compare.py, one after the other."""
+    out = tmp_path_factory.mktemp("sequential")
+    result = run_compare("--seeds", "2", "--out-dir", str(out), *TINY)
+    assert result.returncode == 0, result.stdout[-2000:] + result.stderr[-3000:]
+    return out
+
+
+def test_a_comparison_on_ray_gives_the_numbers_and_folders_of_the_sequential_one(
+    tmp_path, ray_address, sequential
+):
+    out = tmp_path / "ray"
+    result = run_compare("--seeds", "2", "--ray", ray_address, "--out-dir", str(out), *TINY)
+    assert result.returncode == 0, result.stdout[-2000:] + result.stderr[-3000:]
+    assert result.stdout.count(": running dvd_ppo.py") == 2 and result.stdout.count(": finished in") == 2
+    for seed in (0, 1):
+        folder = f"runs/DvD-PPO/seed{seed}"
+        assert final(out / folder) == final(sequential / folder), seed
+    assert layout(out) == layout(sequential)
+    assert "up to 2 runs at a time on the same cores" in (out / "table.md").read_text()
+    ray_row, sequential_row = (
+        json.loads((o / "compare.json").read_text())["results"][0] for o in (out, sequential)
+    )
+    for key in ("median_return", "success_rate", "qd_score", "vendi_score", "total_frames"):
+        assert ray_row[key] == sequential_row[key], key
+
+
+def recipe_process(folder: Path) -> int | None:
+    """The pid of the recipe process that writes under ``folder``, if one runs."""
+    for proc in Path("/proc").iterdir():
+        try:
+            command = (proc / "cmdline").read_bytes().split(b"\0")
+        except OSError:
+            continue
+        if (
+            proc.name.isdigit()
+            and str(DVD).encode() in command
+            and any(str(folder).encode() in c for c in command)
+        ):
+            return int(proc.name)
+    return None
+
+
+def parent_of(pid: int) -> int:
+    return int(Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[1])
+
+
+def kill_worker_after_first_checkpoint(folder: Path, killed: dict) -> None:
+    """SIGKILL the Ray worker that runs the recipe under ``folder`` once the recipe has checkpointed."""
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and not list(folder.glob("*/checkpoints/last.pt")):
+        time.sleep(0.02)
+    recipe = recipe_process(folder)
+    if recipe is None:
+        return
+    worker = parent_of(recipe)
+    killed.update(recipe=recipe, worker=worker, worker_command=Path(f"/proc/{worker}/cmdline").read_bytes())
+    os.kill(worker, signal.SIGKILL)
+
+
+@pytest.fixture(scope="module")
+def broken_study(tmp_path_factory, ray_address, sequential):
+    """A study on Ray whose first run loses its worker mid-run and whose second has a bad flag."""
+    out = tmp_path_factory.mktemp("broken")
+    killed_run = RunSpec("killed", DVD, out / "killed", args=("--env", "point", "--seed", "0", *TINY))
+    bad_flag = RunSpec("bad flag", DVD, out / "bad", args=("--seed", "1", "--no-such-flag", "3", *TINY))
+    killed: dict = {}
+    killer = threading.Thread(target=kill_worker_after_first_checkpoint, args=(killed_run.folder, killed))
+    killer.start()
+    lines = io.StringIO()
+    with contextlib.redirect_stdout(lines):
+        report = run_study(
+            Study([killed_run, bad_flag], root=ROOT), RayBackend(num_cpus=1), retries=2, progress=False
+        )
+    killer.join()
+    return {"report": report, "killed": killed, "lines": lines.getvalue(), "sequential": sequential}
+
+
+def test_a_killed_worker_is_retried_and_its_run_resumes_to_the_unbroken_result(broken_study):
+    killed = broken_study["killed"]
+    assert killed, "the run finished before its worker could be killed"
+    assert b"ray" in killed["worker_command"].lower(), "the recipe's parent is the Ray worker"
+    result = broken_study["report"].results[0]
+    assert result.status == "finished" and result.attempts == 2, result
+    assert "died" in result.errors[0].lower() or "crash" in result.errors[0].lower(), result.errors[0]
+    assert not Path(f"/proc/{killed['recipe']}").exists() or recipe_process(result.spec.folder) is None
+    attempts = [
+        line
+        for line in (result.spec.folder / "log.txt").read_text().splitlines()
+        if line.startswith("## attempt")
+    ]
+    assert len(attempts) == 2 and "--resume" not in attempts[0] and "--resume" in attempts[1], attempts
+    assert "killed: resuming dvd_ppo.py (attempt 2)" in broken_study["lines"]
+    # resumed from its checkpoint, it ends exactly where the unbroken sequential seed-0 run did
+    assert final(result.spec.folder) == final(broken_study["sequential"] / "runs" / "DvD-PPO" / "seed0")
+
+
+def test_a_failing_run_is_reported_after_its_retries_and_the_others_finish(broken_study):
+    report, lines = broken_study["report"], broken_study["lines"]
+    (failed,) = report.failed
+    assert failed.spec.name == "bad flag" and failed.attempts == 3 and failed.run_dir is None
+    assert all("no-such-flag" in error and "exited with code" in error for error in failed.errors)
+    assert "retrying from its checkpoint (1/2)" in lines and "retrying from its checkpoint (2/2)" in lines
+    assert "bad flag: FAILED after 3 attempts" in lines
+    assert "study: 1/2 runs done, 1 failed" in lines
+    assert report.results[0].status == "finished"
+
+
+#: a stand-in recipe: writes config.json and a summary whose median_return is seed * gae_lambda
+FAKE_RECIPE = """
+import argparse, json, pathlib
+parser = argparse.ArgumentParser()
+for flag in ("--env", "--seed", "--gae-lambda", "--runs", "--resume"):
+    parser.add_argument(flag)
+parser.add_argument("--no-progress", action="store_true")
+args = parser.parse_args()
+run = pathlib.Path(args.runs) / "fake-20260101-000000"
+run.mkdir(parents=True)
+config = {"env": args.env, "seed": int(args.seed), "gae_lambda": float(args.gae_lambda)}
+(run / "config.json").write_text(json.dumps(config))
+final = {"median_return": config["seed"] * config["gae_lambda"], "routes": 1}
+(run / "summary.json").write_text(json.dumps({"final": final}))
+"""
+
+
+def run_sweep(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, str(ROOT / "benchmarks" / "sweep.py"), *args, "--no-progress"],
+        capture_output=True, text=True, timeout=120, check=False, cwd=ROOT,
+    )  # fmt: skip
+
+
+def test_a_sweep_writes_each_cell_in_its_folder_and_the_mean_over_seeds(tmp_path):
+    recipe = tmp_path / "fake_recipe.py"
+    recipe.write_text(FAKE_RECIPE)
+    out = tmp_path / "sweep"
+    args = (
+        str(recipe),
+        "--grid",
+        "gae_lambda=0.5,1.0",
+        "--seeds",
+        "1",
+        "3",
+        "--env",
+        "maze",
+        "--out-dir",
+        str(out),
+    )
+    result = run_sweep(*args, "--jobs", "2")
+    assert result.returncode == 0, result.stdout[-2000:] + result.stderr[-3000:]
+    for cell in ("gae_lambda=0.5", "gae_lambda=1.0"):
+        for seed in (1, 3):
+            config = json.loads(next((out / "runs" / cell / f"seed{seed}").glob("*/config.json")).read_text())
+            assert config == {"env": "maze", "seed": seed, "gae_lambda": float(cell.split("=")[1])}
+    rows = json.loads((out / "sweep.json").read_text())["results"]
+    assert [row["cell"] for row in rows] == ["gae_lambda=1.0", "gae_lambda=0.5"]  # best median_return first
+    assert [row["metrics"]["median_return"]["mean"] for row in rows] == [2.0, 1.0]
+    assert rows[0]["seeds"] == [1, 3] and rows[0]["fields"] == {"gae_lambda": "1.0"}
+    assert "| gae_lambda | seeds | median_return | routes |" in (out / "sweep.md").read_text()
+
+    again = run_sweep(*args)
+    assert again.returncode == 0 and again.stdout.count("done already") == 4, again.stdout
+    typo = run_sweep(str(recipe), "--grid", "gae_lamda=0.9", "--out-dir", str(out))
+    assert typo.returncode != 0 and "['gae_lamda'] are not flags" in typo.stderr, typo.stderr
