@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import functools
 import math
+import sys
 from collections import OrderedDict
 from collections.abc import Callable, Iterator
 from typing import Any
@@ -16,6 +17,7 @@ from torchrl.collectors import BaseCollector, Collector, MultiSyncCollector
 from torchrl.collectors.utils import split_trajectories
 from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
+from torchrl.weight_update import SharedMemWeightSyncScheme
 
 from torchrl_htse._keys import AGENT, MASK, TRAJ_IDS
 from torchrl_htse.modules._population import find_population_module
@@ -23,7 +25,10 @@ from torchrl_htse.modules._validation import check_positive_int
 
 from ._env import as_population_env, population_env_factory, static_max_steps
 
-__all__ = ["PopulationCollector"]
+__all__ = ["BACKENDS", "PopulationCollector"]
+
+#: Where :class:`PopulationCollector`'s workers run.
+BACKENDS: tuple[str, ...] = ("multiprocessing", "ray")
 
 
 class PopulationCollector(BaseCollector):
@@ -64,7 +69,15 @@ class PopulationCollector(BaseCollector):
             environments (``N * E``, times ``num_workers``).
         total_frames: frames to collect before iteration stops; ``-1`` (default) never stops.
         num_workers: worker processes; ``None`` or 1 collects in this process. Call
-            :meth:`set_seed` so that the workers' environments differ.
+            :meth:`set_seed` so that the workers' environments differ (or give one factory per worker).
+        backend: where the workers run: ``"multiprocessing"`` (default; TorchRL's
+            :class:`~torchrl.collectors.MultiSyncCollector`, on this machine) or ``"ray"`` (TorchRL's
+            :class:`~torchrl.collectors.distributed.RayCollector`: each worker a Ray actor with its own
+            environment, anywhere on a Ray cluster, fed the current weights by :meth:`update_policy_weights_`).
+            Batches have the same ``[N, E, T]`` layout either way.
+        ray_address: the Ray cluster to join with ``backend="ray"`` (``"auto"``, ``"ray://host:10001"``,
+            ``"host:6379"``); None joins the one this process already has, or starts a local one.
+        worker_cpus: CPUs each Ray worker asks for (``backend="ray"``).
         split_trajs: if ``True``, each agent's batch is split into zero-padded trajectories and the
             batch has shape ``[N, max_trajs, max_len]`` with a ``("collector", "mask")`` entry.
         eval_env: the environment :meth:`evaluate` runs on (batch ``[N]`` or ``[N, E']``), or a
@@ -116,6 +129,9 @@ class PopulationCollector(BaseCollector):
         frames_per_batch: int,
         total_frames: int = -1,
         num_workers: int | None = None,
+        backend: str = "multiprocessing",
+        ray_address: str | None = None,
+        worker_cpus: float = 1.0,
         split_trajs: bool = False,
         eval_env: EnvBase | Callable[[], EnvBase] | None = None,
         eval_steps: int | None = None,
@@ -138,6 +154,15 @@ class PopulationCollector(BaseCollector):
         if not isinstance(num_workers, int) or isinstance(num_workers, bool) or num_workers < 1:
             raise ValueError(f"num_workers: expected None or a positive integer, got {num_workers!r}.")
         self.num_workers = num_workers
+        if backend not in BACKENDS:
+            raise ValueError(f"backend: expected one of {BACKENDS}, got {backend!r}.")
+        if backend == "ray" and num_workers < 2:
+            raise ValueError(f"backend='ray' needs num_workers >= 2 (remote workers), got {num_workers}.")
+        if not (isinstance(worker_cpus, int | float) and worker_cpus > 0):
+            raise ValueError(f"worker_cpus: expected a positive number, got {worker_cpus!r}.")
+        self.backend = backend
+        self._ray_address = ray_address
+        self._worker_cpus = float(worker_cpus)
         self.eval_steps = None if eval_steps is None else check_positive_int("eval_steps", eval_steps)
         for name in ("split_trajs", "cat_results", "create_env_kwargs", "policy_factory"):
             if name in collector_kwargs:
@@ -193,19 +218,27 @@ class PopulationCollector(BaseCollector):
                 **collector_kwargs,
             )
         else:
-            if isinstance(create_env_fn, EnvBase) or not callable(create_env_fn):
-                raise ValueError(
-                    "create_env_fn: with num_workers > 1 it must be a picklable callable returning an "
-                    f"environment (each worker builds its own), got {type(create_env_fn).__name__}."
-                )
-            probe = population_env_factory(create_env_fn, self.num_agents)
+            factories = self._worker_factories(create_env_fn)
+            probe = factories[0]()
             self._owned_envs.append(probe)
             self._check_frames(frames_per_batch, num_workers * probe.batch_size.numel())
             self.env_batch_size = probe.batch_size
             if eval_env is None:
                 self._eval_env = probe
+            if self.backend == "ray":
+                self._collector = self._ray_collector(
+                    factories, policy, frames_per_batch, total_frames, exploration_type, collector_kwargs
+                )
+                return
+            if (
+                "weight_sync_schemes" not in collector_kwargs
+            ):  # workers see new weights at update_policy_weights_
+                collector_kwargs = {
+                    **collector_kwargs,
+                    "weight_sync_schemes": {"policy": SharedMemWeightSyncScheme(atomic=True)},
+                }
             self._collector = MultiSyncCollector(
-                [functools.partial(population_env_factory, create_env_fn, self.num_agents)] * num_workers,
+                factories,
                 policy,
                 frames_per_batch=frames_per_batch,
                 total_frames=total_frames,
@@ -214,6 +247,57 @@ class PopulationCollector(BaseCollector):
                 exploration_type=exploration_type,
                 **collector_kwargs,
             )
+
+    def _worker_factories(self, create_env_fn: Any) -> list[Callable[[], EnvBase]]:
+        """One picklable population-env factory per worker: the same callable for all, or one each."""
+        fns = (
+            list(create_env_fn)
+            if isinstance(create_env_fn, list | tuple)
+            else [create_env_fn] * self.num_workers
+        )
+        if len(fns) != self.num_workers or any(isinstance(f, EnvBase) or not callable(f) for f in fns):
+            raise ValueError(
+                "create_env_fn: with num_workers > 1 it must be a picklable callable returning an environment "
+                f"(each worker builds its own), or a list of {self.num_workers} of them, one per worker; got "
+                f"{type(create_env_fn).__name__}."
+            )
+        return [functools.partial(population_env_factory, fn, self.num_agents) for fn in fns]
+
+    def _ray_collector(
+        self,
+        factories: list[Callable[[], EnvBase]],
+        policy: TensorDictModuleBase,
+        frames_per_batch: int,
+        total_frames: int,
+        exploration_type: ExplorationType,
+        collector_kwargs: dict[str, Any],
+    ) -> BaseCollector:
+        """TorchRL's RayCollector over one Ray actor per worker, joined in sync (one batch from each, stacked)."""
+        try:
+            from torchrl.collectors.distributed import RayCollector
+        except ImportError as error:  # pragma: no cover - ray is in the test extra
+            raise ValueError("backend='ray' needs ray: pip install 'torchrl-htse[ray]'") from error
+        if self._ray_address is not None:
+            init = {"address": self._ray_address}
+        else:
+            init = {
+                "num_cpus": max(2, math.ceil(self.num_workers * self._worker_cpus)),
+                "include_dashboard": False,
+            }
+        collector = RayCollector(
+            factories,
+            policy,
+            frames_per_batch=frames_per_batch,
+            total_frames=total_frames if total_frames > 0 else sys.maxsize,  # its loop takes -1 as "none"
+            sync=True,
+            split_trajs=False,
+            exploration_type=exploration_type,
+            collector_kwargs=dict(collector_kwargs),
+            ray_init_config=init,
+            remote_configs={"num_cpus": self._worker_cpus},
+        )
+        collector.update_policy_weights_(policy)  # the remote copies start from these weights
+        return collector
 
     # ------------------------------------------------------------------ validation
     @staticmethod
@@ -313,6 +397,8 @@ class PopulationCollector(BaseCollector):
         one would have; otherwise loading it starts fresh episodes.
         """
         state = self._collector.state_dict()
+        if isinstance(state, list):  # Ray workers: one state per worker
+            return state
         env = self._simulation_env()
         carrier = getattr(self._collector, "_carrier", None)
         if env is not None and carrier is not None:
@@ -322,6 +408,9 @@ class PopulationCollector(BaseCollector):
 
     def load_state_dict(self, state_dict: OrderedDict) -> None:
         """Loads a state dict written by :meth:`state_dict`."""
+        if isinstance(state_dict, list):  # Ray workers: one state per worker
+            self._collector.load_state_dict(state_dict)
+            return
         state_dict = OrderedDict(state_dict)
         carrier, simulation = state_dict.pop("carrier", None), state_dict.pop("simulation", None)
         self._collector.load_state_dict(state_dict)
@@ -346,7 +435,10 @@ class PopulationCollector(BaseCollector):
             return
         self.closed = True
         threads = torch.get_num_threads()  # TorchRL raises it when workers or a ParallelEnv close
-        self._collector.shutdown(timeout=timeout, close_env=close_env, raise_on_error=raise_on_error)
+        if self.backend == "ray":  # its remote actors own their environments; the local cluster stays up
+            self._collector.shutdown(timeout=timeout)
+        else:
+            self._collector.shutdown(timeout=timeout, close_env=close_env, raise_on_error=raise_on_error)
         if close_env:
             for env in self._owned_envs:
                 if not env.is_closed:

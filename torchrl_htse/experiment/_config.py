@@ -88,6 +88,11 @@ class PopulationConfig:
     """GAE lambda: how far advantages lean on sampled returns (1) rather than the critic (0)"""
     ppo_epochs: int = PPO_DEFAULTS.num_epochs
     """PPO epochs per iteration"""
+    collector_workers: int = 1
+    """K processes (or Ray actors) that collect, each stepping envs_per_agent / K environments per agent"""
+    ray: str | None = None
+    """collect on Ray workers: 'local' (a cluster on this machine), or the address of a running cluster
+    (auto, host:6379, ray://host:10001); needs collector_workers >= 2"""
     eval_interval: int = 10
     """iterations between deterministic evaluations of all agents"""
     checkpoint_interval: int = 10
@@ -121,6 +126,18 @@ class PopulationConfig:
             raise ValueError(f"gae_lambda must be in [0, 1], got {self.gae_lambda!r}")
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
             raise ValueError(f"seed must be an int >= 0, got {self.seed!r}")
+        require_positive_ints(self, "collector_workers")
+        if self.envs_per_agent % self.collector_workers:
+            raise ValueError(
+                f"collector_workers must divide envs_per_agent = {self.envs_per_agent} (each worker steps "
+                f"envs_per_agent / collector_workers environments per agent), got {self.collector_workers}"
+            )
+        if self.ray is not None and (not isinstance(self.ray, str) or not self.ray):
+            raise ValueError(f"ray must be None, 'local' or a Ray cluster address, got {self.ray!r}")
+        if self.ray is not None and self.collector_workers < 2:
+            raise ValueError(
+                f"ray: collecting on Ray needs collector_workers >= 2, got {self.collector_workers}"
+            )
         if self.wandb_mode not in ("offline", "online", "disabled"):
             raise ValueError(f"wandb_mode must be offline, online or disabled, got {self.wandb_mode!r}")
 

@@ -9,12 +9,13 @@ from functools import partial
 import torch
 from tensordict.nn import NormalParamExtractor, TensorDictModule, TensorDictModuleBase
 from torch import nn
-from torchrl.envs import RewardSum
+from torchrl.envs import EnvBase, RewardSum
 from torchrl.modules import MLP, ValueOperator
 
 from torchrl_htse.collectors import PopulationCollector
 from torchrl_htse.modules import PopulationModule, make_population_actor
 from torchrl_htse.population import PopulationPPO
+from torchrl_htse.tasks import Task
 
 from ._config import PopulationConfig
 
@@ -119,6 +120,12 @@ def make_policy_nets(
     ]
 
 
+def collecting_env(task: Task, batch_shape: tuple[int, ...], seed: int) -> EnvBase:
+    """The task's collecting environment: its env with a :class:`~torchrl.envs.RewardSum`, so that episodes
+    begun in an earlier batch count in full in the learner's ``return`` statistic (picklable for workers)."""
+    return task.build(batch_shape, seed=seed).append_transform(RewardSum())
+
+
 def make_population(
     cfg: PopulationConfig,
     nets: Sequence[TensorDictModuleBase] | None = None,
@@ -157,11 +164,21 @@ def make_population(
     if n != cfg.num_agents:
         raise ValueError(f"nets must hold num_agents = {cfg.num_agents} networks, got {n}")
     task = cfg.task
-    # RewardSum: episodes that began in an earlier batch count in full in the learner's ``return`` statistic
-    env = task.build((n, cfg.envs_per_agent), seed=cfg.seed).append_transform(RewardSum())
-    actor = make_population_actor(nets, env.action_spec_unbatched)
+    workers = cfg.collector_workers
+    if workers == 1:
+        env = collecting_env(task, (n, cfg.envs_per_agent), cfg.seed)
+    else:  # worker w steps its own [n, E / K] environments, seeded seed + 1000 w (+ 1 is the evaluation's)
+        env = [
+            partial(collecting_env, task, (n, cfg.envs_per_agent // workers), cfg.seed + 1000 * w)
+            for w in range(workers)
+        ]
+    specs = env if workers == 1 else env[0]()
+    action_spec, obs_dim = specs.action_spec_unbatched, specs.observation_spec["observation"].shape[-1]
+    if workers > 1:
+        specs.close()
+    actor = make_population_actor(nets, action_spec)
     if critic is None:
-        critic = make_critics(n, env.observation_spec["observation"].shape[-1])
+        critic = make_critics(n, obs_dim)
     ppo = PopulationPPO(
         actor,
         critic,
@@ -179,5 +196,8 @@ def make_population(
         frames_per_batch=cfg.frames_per_iteration,
         eval_env=partial(task.build, (n, 1), cfg.seed + 1, in_worker=task.one_simulation_per_process),
         eval_steps=task.max_steps,
+        num_workers=workers,
+        backend="multiprocessing" if cfg.ray is None else "ray",
+        ray_address=None if cfg.ray in (None, "local") else cfg.ray,
     )
     return Population(actor=actor, critic=critic, collector=collector, ppo=ppo)
