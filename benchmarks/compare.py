@@ -42,6 +42,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import itertools
 import json
 import math
 import statistics
@@ -230,6 +231,83 @@ def bootstrap_median_interval(
     )
 
 
+def bootstrap_mean_interval(
+    values: list[float], *, samples: int = BOOTSTRAP_SAMPLES, level: float = 0.95, seed: int = 0
+) -> tuple[float, float]:
+    """A percentile-bootstrap interval of the mean over seeds (resampling seeds).
+
+    Examples:
+        >>> low, high = bootstrap_mean_interval([0.5, 0.6, 0.7, 0.4, 0.6])
+        >>> 0.4 <= low < 0.56 < high <= 0.7
+        True
+    """
+    x = np.asarray(values, dtype=np.float64)
+    means = x[np.random.default_rng(seed).integers(0, len(x), size=(samples, len(x)))].mean(axis=1)
+    alpha = (1 - level) / 2
+    return float(np.quantile(means, alpha)), float(np.quantile(means, 1 - alpha))
+
+
+def permutation_test(a: list[float], b: list[float], *, samples: int = 20000, seed: int = 0) -> float:
+    """Two-sided p-value of a difference in means between two methods' seeds (labels exchanged).
+
+    Every split of the pooled runs into groups of ``len(a)`` and ``len(b)`` when there are at most
+    ``samples`` of them (252 for 5 seeds each, so p can go down to 2 / 252), else ``samples`` random ones.
+    The runs of two methods share seeds but nothing else, so they are treated as independent samples.
+
+    Examples:
+        >>> permutation_test([1.0, 1.1, 0.9, 1.2, 1.0], [0.0, 0.1, -0.1, 0.2, 0.0]) < 0.05
+        True
+        >>> permutation_test([1.0, 0.0, 1.0], [0.0, 1.0, 1.0])
+        1.0
+    """
+    pooled = np.asarray([*a, *b], dtype=np.float64)
+    n, k = len(pooled), len(a)
+    observed = abs(np.mean(a) - np.mean(b))
+    if math.comb(n, k) <= samples:
+        splits = np.array([list(c) for c in itertools.combinations(range(n), k)])
+    else:
+        rng = np.random.default_rng(seed)
+        splits = np.argsort(rng.random((samples, n)), axis=1)[:, :k]
+    mask = np.zeros((len(splits), n), dtype=bool)
+    np.put_along_axis(mask, splits, True, axis=1)
+    first = (pooled * mask).sum(1) / k
+    second = (pooled * ~mask).sum(1) / (n - k)
+    return float(np.mean(np.abs(first - second) >= observed - 1e-12))
+
+
+#: the metrics on which HTSE is tested against each baseline
+TESTED: tuple[str, ...] = ("success_rate", "routes_successful", "qd_score")
+
+
+def significance_rows(
+    results: dict[str, dict[int, dict[str, Any]]], level: float = 0.05
+) -> list[dict[str, Any]]:
+    """HTSE against each baseline on :data:`TESTED`: means, difference and :func:`permutation_test`'s p-value."""
+    rows = []
+    htse = results.get(METHODS[0], {})
+    for baseline in METHODS[1:]:
+        other = results.get(baseline, {})
+        for metric in TESTED:
+            a = [r["summary"]["final"][metric] for r in htse.values() if metric in r["summary"]["final"]]
+            b = [r["summary"]["final"][metric] for r in other.values() if metric in r["summary"]["final"]]
+            if len(a) < 2 or len(b) < 2:
+                continue
+            p = permutation_test(a, b)
+            rows.append(
+                {
+                    "metric": metric,
+                    "baseline": baseline,
+                    "htse": float(np.mean(a)),
+                    "other": float(np.mean(b)),
+                    "difference": float(np.mean(a) - np.mean(b)),
+                    "p_value": p,
+                    "significant": p < level,
+                    "seeds": [len(a), len(b)],
+                }
+            )
+    return rows
+
+
 def mean_std(values: list[float]) -> tuple[float, float]:
     """Mean and sample standard deviation (0 for one value)."""
     return statistics.fmean(values), statistics.stdev(values) if len(values) > 1 else 0.0
@@ -291,7 +369,11 @@ def table_rows(results: dict[str, dict[int, dict[str, Any]]]) -> list[dict[str, 
         row: dict[str, Any] = {"method": method, "seeds": sorted(runs)}
         for key, _ in TABLE_METRICS:
             values = [r["summary"]["final"][key] for r in runs.values() if key in r["summary"]["final"]]
-            row[key] = dict(zip(("mean", "std"), mean_std(values))) if values else None
+            if values:
+                low, high = bootstrap_mean_interval(values)
+                row[key] = {**dict(zip(("mean", "std"), mean_std(values))), "low": low, "high": high}
+            else:
+                row[key] = None
         row["wall_time_s"] = dict(zip(("mean", "std"), mean_std([r["wall_time_s"] for r in runs.values()])))
         ppo = [r["ppo_frames"] for r in runs.values()]
         data = [r["data_frames"] for r in runs.values()]
@@ -305,9 +387,28 @@ def table_rows(results: dict[str, dict[int, dict[str, Any]]]) -> list[dict[str, 
 
 
 def _fmt(cell: dict[str, float] | None, digits: int) -> str:
+    """``mean [low, high]`` (the bootstrap interval) where there is one, else ``mean ± std``."""
     if cell is None or any(math.isnan(v) for v in cell.values()):
         return "n/a"
+    if "low" in cell:
+        return f"{cell['mean']:.{digits}f} [{cell['low']:.{digits}f}, {cell['high']:.{digits}f}]"
     return f"{cell['mean']:.{digits}f} ± {cell['std']:.{digits}f}"
+
+
+def significance_table(tests: list[dict[str, Any]]) -> str:
+    """HTSE against each baseline, one line per (metric, baseline), with what is significant at 5%."""
+    if not tests:
+        return ""
+    lines = [
+        "| metric | HTSE | baseline | difference | p (permutation) | significant at 5% |",
+        "|---|---|---|---|---|---|",
+    ]
+    for t in tests:
+        lines.append(
+            f"| {t['metric']} | {t['htse']:.3g} | {t['baseline']} {t['other']:.3g} | {t['difference']:+.3g} "
+            f"| {t['p_value']:.3f} | {'yes' if t['significant'] else 'no'} |"
+        )
+    return "\n".join(lines) + "\n"
 
 
 def _frames(row: dict[str, Any]) -> str:
@@ -350,7 +451,8 @@ def markdown_table(rows: list[dict[str, Any]], env: str, jobs: int = 1, nodes: i
     budget = rows[0]["budget"] if rows else {}
     lines += [
         "",
-        f"{env.upper()}, final evaluation of each run, mean ± std over seeds; budget per method: "
+        f"{env.upper()}, final evaluation of each run, mean over seeds [95% percentile-bootstrap interval of "
+        "the mean, resampling seeds]; budget per method: "
         + ", ".join(f"{k} = {v}" for k, v in budget.items())
         + ". Frames are training frames (PPO, plus HTSE's novelty-seeking data policy); evaluation "
         "rollouts are not counted. Wall time: "
@@ -369,7 +471,9 @@ def markdown_table(rows: list[dict[str, Any]], env: str, jobs: int = 1, nodes: i
     return "\n".join(lines) + "\n"
 
 
-def aggregate(out_dir: Path, env: str, figure_seed: int | None) -> list[dict[str, Any]]:
+def aggregate(
+    out_dir: Path, env: str, figure_seed: int | None, argv: list[str] | None = None
+) -> list[dict[str, Any]]:
     """Read every finished run under ``out_dir`` and write the figures, ``table.md`` and ``compare.json``.
 
     Raises:
@@ -391,12 +495,23 @@ def aggregate(out_dir: Path, env: str, figure_seed: int | None) -> list[dict[str
     rows = table_rows(results)
     jobs_file = out_dir / "jobs.json"
     record = json.loads(jobs_file.read_text()) if jobs_file.exists() else {}
+    tests = significance_rows(results)
     (out_dir / "table.md").write_text(
         markdown_table(rows, env, record.get("jobs", 1), record.get("nodes", 1))
+        + (
+            "\nHTSE against each baseline: two-sided permutation test of the difference in means over seeds "
+            "(every split of the pooled runs).\n\n" + significance_table(tests)
+            if tests
+            else ""
+        )
     )
     print(f"wrote {out_dir / 'table.md'}")
     json_rows = [
-        {**row, "runs": [str(results[row["method"]][s]["run"].relative_to(out_dir)) for s in row["seeds"]]}
+        {
+            **row,
+            "runs": [str(results[row["method"]][s]["run"].relative_to(out_dir)) for s in row["seeds"]],
+            "configs": {s: results[row["method"]][s]["config"] for s in row["seeds"]},
+        }
         for row in rows
     ]
     write_results(
@@ -404,7 +519,9 @@ def aggregate(out_dir: Path, env: str, figure_seed: int | None) -> list[dict[str
         "compare",
         json_rows,
         env=env,
-        interval="median over seeds, 95% percentile bootstrap over seeds",
+        command=" ".join(["python benchmarks/compare.py", *(argv or [])]),
+        interval="table: mean over seeds, 95% percentile bootstrap of the mean; curve: median over seeds",
+        tests=tests,
         figure_seed=seed,
     )
     return rows
@@ -447,6 +564,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 
 
 def main(argv: list[str] | None = None) -> None:
+    argv = sys.argv[1:] if argv is None else argv
     args = parse_args(argv)
     task_options = {k: getattr(args, k) for k in TASK_OPTIONS if getattr(args, k) is not None}
     try:
@@ -473,12 +591,12 @@ def main(argv: list[str] | None = None) -> None:
         record_jobs(out_dir, report)
         if report.failed:
             if len(report.failed) < len(report.results):
-                aggregate(out_dir, args.env, args.figure_seed)
+                aggregate(out_dir, args.env, args.figure_seed, argv)
             raise SystemExit(
                 f"{len(report.failed)} run(s) failed, the table has the others: "
                 + "; ".join(f"{r.spec.name} ({r.spec.folder / 'log.txt'})" for r in report.failed)
             )
-    aggregate(out_dir, args.env, args.figure_seed)
+    aggregate(out_dir, args.env, args.figure_seed, argv)
 
 
 def record_jobs(out_dir: Path, report: StudyReport) -> None:

@@ -28,10 +28,33 @@ def run_compare(*args: str) -> subprocess.CompletedProcess:
     )
 
 
-def table_cells(out: Path) -> dict[str, list[str]]:
-    lines = [line for line in (out / "table.md").read_text().splitlines() if line.startswith("| ")]
+def table_cells(out: Path, table: int = 0) -> dict[str, list[str]]:
+    """The rows of the ``table``-th table of table.md (0: the methods, 1: HTSE against the baselines)."""
+    tables = [t for t in (out / "table.md").read_text().split("\n\n") if t.startswith("| ")]
+    lines = [line for line in tables[table].splitlines() if line.startswith("| ")]
     rows = [[cell.strip() for cell in line.strip("|").split("|")] for line in lines[1:]]
-    return {row[0]: row[1:] for row in rows}
+    return {row[0] if table == 0 else f"{row[0]} vs {row[2].split()[0]}": row[1:] for row in rows}
+
+
+sys.path.insert(0, str(ROOT / "benchmarks"))
+from compare import bootstrap_mean_interval, permutation_test  # noqa: E402
+
+
+def test_permutation_test_is_exact_on_small_samples_and_finds_a_clear_difference():
+    assert permutation_test([1.0, 1.1, 0.9, 1.2, 1.0], [0.0, 0.1, -0.1, 0.2, 0.0]) == 2 / 252, (
+        "the extreme split"
+    )
+    assert permutation_test([0.5] * 5, [0.5] * 5) == 1.0
+    p = permutation_test([0.6, 0.5, 0.7, 0.4, 0.6], [0.5, 0.6, 0.4, 0.6, 0.5])
+    assert 0.3 < p <= 1.0, "no difference to speak of"
+    assert permutation_test([1.0] * 12, [0.0] * 12) < 0.001, "sampled splits when there are too many to list"
+
+
+def test_bootstrap_interval_holds_the_mean_and_shrinks_with_less_spread():
+    wide = bootstrap_mean_interval([0.0, 1.0, 0.2, 0.9, 0.5])
+    narrow = bootstrap_mean_interval([0.5, 0.52, 0.48, 0.51, 0.49])
+    assert wide[0] < 0.52 < wide[1] and narrow[0] < 0.5 < narrow[1]
+    assert narrow[1] - narrow[0] < (wide[1] - wide[0]) / 10
 
 
 def test_compare_runs_every_method_and_aggregates(tmp_path):
@@ -48,13 +71,21 @@ def test_compare_runs_every_method_and_aggregates(tmp_path):
         seeds, median, success = cells[:3]
         assert seeds == "2", method
         for cell in (median, success):
-            float(cell.split(" ± ")[0])  # numbers, not n/a
+            mean, interval = cell.split(" [")  # mean [95% bootstrap interval]
+            low, high = (float(v) for v in interval.rstrip("]").split(", "))
+            assert low <= float(mean) <= high, (method, cell)
     # same PPO budget (4 agents x 2 envs x 40 steps x 2 iterations); HTSE's data-policy frames on top
     assert rows["DvD-PPO"][-1] == rows["QD-PPO"][-1] == "640"
     assert rows["HTSE"][-1] == "3,840 (640 PPO + 3,200 data policy)"
 
+    tests = table_cells(out, 1)
+    assert set(tests) == {f"{m} vs {b}" for m in ("success_rate", "routes_successful", "qd_score") for b in ("DvD-PPO", "QD-PPO")}  # fmt: skip
+    assert all(cells[-1] in ("yes", "no") and 0 < float(cells[-2]) <= 1 for cells in tests.values())
+
     payload = json.loads((out / "compare.json").read_text())
     assert payload["benchmark"] == "compare" and payload["env"] == "point"
+    assert payload["commit"] and payload["command"].startswith("python benchmarks/compare.py --seeds 2")
+    assert len(payload["tests"]) == 6 and all(row["configs"] for row in payload["results"])
     assert [row["method"] for row in payload["results"]] == ["HTSE", "DvD-PPO", "QD-PPO"]
     assert all(row["seeds"] == [0, 1] for row in payload["results"])
 
