@@ -1,4 +1,4 @@
-"""Intersection collection in this process against 2 and 4 Ray workers: frames per second and overhead per batch.
+"""Intersection collection in this process against 1, 2 and 4 Ray workers: frames per second and overhead per batch.
 
 libsumo allows one simulation per process, so one process steps all of a population's intersections; with
 ``collector_workers = K`` (:class:`~torchrl_htse.collectors.PopulationCollector` with ``backend="ray"``)
@@ -15,7 +15,7 @@ minus the slowest worker's own collection time, estimated as in-process time / K
 reach on K free cores). On a 2-core machine, 4 workers share 2 cores: the figure shows the overhead, not
 a speed-up. Prints a table and writes ``benchmarks/results/ray_collection.json``.
 
-Run: ``python benchmarks/ray_collection.py [--workers 2 4] [--repeats 3]`` (a few minutes on two cores).
+Run: ``python benchmarks/ray_collection.py [--workers 1 2 4] [--repeats 3]`` (a few minutes on two cores).
 """
 
 from __future__ import annotations
@@ -51,7 +51,7 @@ def time_batches(population, repeats: int) -> tuple[float, float]:
 
 def main(argv: list[str] | None = None) -> list[dict]:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--workers", type=int, nargs="+", default=[2, 4], help="Ray worker counts K")
+    parser.add_argument("--workers", type=int, nargs="+", default=[1, 2, 4], help="Ray worker counts K")
     parser.add_argument("--repeats", type=int, default=3, help="timed batches per figure (best of)")
     parser.add_argument("--agents", type=int, default=10)
     parser.add_argument("--envs", type=int, default=16)

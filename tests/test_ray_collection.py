@@ -96,7 +96,7 @@ def test_a_recipe_collects_the_intersection_on_ray_workers(ray_address, tmp_path
     [
         ({"collector_workers": 3}, "collector_workers must divide envs_per_agent"),
         ({"collector_workers": 0}, "collector_workers must be a positive int"),
-        ({"ray": "local"}, "needs collector_workers >= 2"),
+        ({"ray": ""}, "ray must be None, 'local' or a Ray cluster address"),
     ],
 )
 def test_collection_settings_are_checked_at_once(fields, message):
@@ -107,8 +107,16 @@ def test_collection_settings_are_checked_at_once(fields, message):
 def test_the_collector_refuses_a_backend_it_does_not_know():
     actor = make_population_actor([TensorDictModule(nn.Sequential(nn.Linear(6, 4), NormalParamExtractor()), ["observation"], ["loc", "scale"]) for _ in range(N)], PointEnv(1).action_spec_unbatched)  # fmt: skip
     with pytest.raises(ValueError, match="backend: expected one of"):
-        PopulationCollector(
-            point_env(0), actor, frames_per_batch=N * E, num_workers=2, backend="dask"
-        )
-    with pytest.raises(ValueError, match="num_workers >= 2"):
-        PopulationCollector(point_env(0), actor, frames_per_batch=N * E, backend="ray")
+        PopulationCollector(point_env(0), actor, frames_per_batch=N * E, num_workers=2, backend="dask")
+    with pytest.raises(ValueError, match="worker_cpus"):
+        PopulationCollector(point_env(0), actor, frames_per_batch=N * E, backend="ray", worker_cpus=0)
+
+
+def test_one_ray_worker_moves_the_simulation_out_of_this_process(ray_address):
+    torch.manual_seed(1)
+    nets = [TensorDictModule(nn.Sequential(nn.Linear(6, 4), NormalParamExtractor()), ["observation"], ["loc", "scale"]) for _ in range(N)]  # fmt: skip
+    kwargs = {"frames_per_batch": N * E * 5, "total_frames": 2 * N * E * 5}
+    remote = collect(point_env(3), nets, num_workers=1, backend="ray", ray_address=ray_address, **kwargs)
+    here = collect(point_env(3), nets, **kwargs)
+    assert [b.batch_size for b in remote] == [b.batch_size for b in here] == [torch.Size([N, E, 5])] * 2
+    assert all(torch.equal(r["next", "position"], h["next", "position"]) for r, h in zip(remote, here))

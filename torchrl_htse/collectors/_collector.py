@@ -73,7 +73,8 @@ class PopulationCollector(BaseCollector):
         backend: where the workers run: ``"multiprocessing"`` (default; TorchRL's
             :class:`~torchrl.collectors.MultiSyncCollector`, on this machine) or ``"ray"`` (TorchRL's
             :class:`~torchrl.collectors.distributed.RayCollector`: each worker a Ray actor with its own
-            environment, anywhere on a Ray cluster, fed the current weights by :meth:`update_policy_weights_`).
+            environment, anywhere on a Ray cluster, fed the current weights by :meth:`update_policy_weights_`;
+            one worker is enough to move the simulation off this process).
             Batches have the same ``[N, E, T]`` layout either way.
         ray_address: the Ray cluster to join with ``backend="ray"`` (``"auto"``, ``"ray://host:10001"``,
             ``"host:6379"``); None joins the one this process already has, or starts a local one.
@@ -156,11 +157,10 @@ class PopulationCollector(BaseCollector):
         self.num_workers = num_workers
         if backend not in BACKENDS:
             raise ValueError(f"backend: expected one of {BACKENDS}, got {backend!r}.")
-        if backend == "ray" and num_workers < 2:
-            raise ValueError(f"backend='ray' needs num_workers >= 2 (remote workers), got {num_workers}.")
         if not (isinstance(worker_cpus, int | float) and worker_cpus > 0):
             raise ValueError(f"worker_cpus: expected a positive number, got {worker_cpus!r}.")
         self.backend = backend
+        self._remote = num_workers > 1 or backend == "ray"  # collection outside this process
         self._ray_address = ray_address
         self._worker_cpus = float(worker_cpus)
         self.eval_steps = None if eval_steps is None else check_positive_int("eval_steps", eval_steps)
@@ -200,7 +200,7 @@ class PopulationCollector(BaseCollector):
         """Makes the environment(s) and TorchRL's collector (in-process or with workers)."""
         num_workers = self.num_workers
         eval_env = self._eval_env_arg
-        if num_workers == 1:
+        if not self._remote:
             if isinstance(create_env_fn, EnvBase):
                 env = as_population_env(create_env_fn, self.num_agents, name="create_env_fn")
             else:
@@ -332,7 +332,7 @@ class PopulationCollector(BaseCollector):
         threads = torch.get_num_threads()
         try:
             for data in self._collector:
-                data = self._to_population_layout(data, workers=self.num_workers > 1)
+                data = self._to_population_layout(data, workers=self._remote)
                 if self.split_trajs:
                     data = self._split(data)
                 yield data
@@ -421,7 +421,7 @@ class PopulationCollector(BaseCollector):
 
     def _simulation_env(self) -> EnvBase | None:
         """The in-process environment, if it can snapshot its simulation."""
-        if self.num_workers > 1:
+        if self._remote:
             return None
         env = self._collector.env
         env = getattr(env, "base_env", env)

@@ -92,7 +92,7 @@ class PopulationConfig:
     """K processes (or Ray actors) that collect, each stepping envs_per_agent / K environments per agent"""
     ray: str | None = None
     """collect on Ray workers: 'local' (a cluster on this machine), or the address of a running cluster
-    (auto, host:6379, ray://host:10001); needs collector_workers >= 2"""
+    (auto, host:6379, ray://host:10001)"""
     eval_interval: int = 10
     """iterations between deterministic evaluations of all agents"""
     checkpoint_interval: int = 10
@@ -134,10 +134,6 @@ class PopulationConfig:
             )
         if self.ray is not None and (not isinstance(self.ray, str) or not self.ray):
             raise ValueError(f"ray must be None, 'local' or a Ray cluster address, got {self.ray!r}")
-        if self.ray is not None and self.collector_workers < 2:
-            raise ValueError(
-                f"ray: collecting on Ray needs collector_workers >= 2, got {self.collector_workers}"
-            )
         if self.wandb_mode not in ("offline", "online", "disabled"):
             raise ValueError(f"wandb_mode must be offline, online or disabled, got {self.wandb_mode!r}")
 

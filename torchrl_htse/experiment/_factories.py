@@ -165,16 +165,17 @@ def make_population(
         raise ValueError(f"nets must hold num_agents = {cfg.num_agents} networks, got {n}")
     task = cfg.task
     workers = cfg.collector_workers
-    if workers == 1:
+    remote = workers > 1 or cfg.ray is not None
+    if not remote:
         env = collecting_env(task, (n, cfg.envs_per_agent), cfg.seed)
     else:  # worker w steps its own [n, E / K] environments, seeded seed + 1000 w (+ 1 is the evaluation's)
         env = [
             partial(collecting_env, task, (n, cfg.envs_per_agent // workers), cfg.seed + 1000 * w)
             for w in range(workers)
         ]
-    specs = env if workers == 1 else env[0]()
+    specs = env[0]() if remote else env
     action_spec, obs_dim = specs.action_spec_unbatched, specs.observation_spec["observation"].shape[-1]
-    if workers > 1:
+    if remote:
         specs.close()
     actor = make_population_actor(nets, action_spec)
     if critic is None:
