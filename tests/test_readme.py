@@ -45,7 +45,9 @@ def test_the_docs_site_builds_without_warnings(tmp_path):
     )  # fmt: skip
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
     built = {p.parent.name for p in (tmp_path / "site").glob("*/index.html")}
-    assert {p.stem for p in (ROOT / "docs").glob("*.md")} - {"index"} <= built, "a page for every file of docs/"
+    assert {p.stem for p in (ROOT / "docs").glob("*.md")} - {"index"} <= built, (
+        "a page for every file of docs/"
+    )
 
 
 def test_a_broken_docs_link_fails_the_build(tmp_path):

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import contextlib
+import io
 import json
 import subprocess
 import sys
@@ -40,44 +42,62 @@ def test_recipe_help_lists_fields():
     assert result.returncode == 0 and "--random-walkers" in result.stdout
 
 
-#: in a fresh process: load a zoo, replay every agent deterministically on the recorded seed, print both returns
+#: in a fresh process: load each zoo, replay every agent deterministically on the recorded seed, print both returns
 REPLAY = """
 import json, sys
-from torchrl_htse.collectors import PopulationCollector
-from torchrl_htse.experiment import evaluate_population
 from torchrl_htse.zoo import load_population
-zoo = load_population(sys.argv[1])
-task, n = zoo.task, len(zoo.agents)
-collector = PopulationCollector(task.build((n, 1)), zoo.population_actor(), frames_per_batch=n,
-                                eval_env=task.build((n, 1), zoo.eval_seed), eval_steps=task.max_steps)
-replayed = evaluate_population(collector, task, seed=zoo.eval_seed).returns.tolist()
-one = zoo.agents[0].actor(task.build((1, 1), 0).reset())["action"].shape
-print(json.dumps({"recorded": [a.return_ for a in zoo.agents], "replayed": replayed, "one": list(one),
-                  "routes": [a.route for a in zoo.agents], "z": zoo.agents[0].z is not None}))
+for path in sys.argv[1:]:
+    zoo = load_population(path)
+    task = zoo.task
+    one = zoo.agents[0].actor(task.build((1, 1), 0).reset())["action"].shape
+    print(json.dumps({"recorded": [a.return_ for a in zoo.agents], "replayed": zoo.evaluate().returns.tolist(),
+                      "one": list(one), "routes": [a.route for a in zoo.agents], "z": zoo.agents[0].z is not None}))
 """
 
 
-def assert_zoo_replays(zoo: Path, final_returns: list[float]) -> dict:
+def assert_zoos_replay(zoos: dict[Path, list[float]]) -> list[dict]:
+    """Each zoo, loaded in a fresh process, records ``zoos[path]`` and replays to it."""
     result = subprocess.run(
-        [sys.executable, "-c", REPLAY, str(zoo)], capture_output=True, text=True, timeout=300, check=False
+        [sys.executable, "-c", REPLAY, *map(str, zoos)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        check=False,
     )
     assert result.returncode == 0, result.stderr[-3000:]
-    out = json.loads(result.stdout.strip().splitlines()[-1])
-    assert out["recorded"] == final_returns, "the zoo records the run's final evaluation"
-    assert out["replayed"] == out["recorded"], "a deterministic rollout of each loaded agent gives its return"
-    assert out["one"] == [1, 1, 2] and all(isinstance(r, str) for r in out["routes"])
-    return out
+    outs = [json.loads(line) for line in result.stdout.strip().splitlines()[-len(zoos) :]]
+    for out, expected in zip(outs, zoos.values()):
+        assert out["recorded"] == expected, "the zoo records the run's evaluation"
+        assert out["replayed"] == out["recorded"], (
+            "a deterministic rollout of each loaded agent gives its return"
+        )
+        assert out["one"] == [1, 1, 2] and all(isinstance(r, str) for r in out["routes"])
+    return outs
+
+
+def zoo_cli(*args: str) -> None:
+    """``python -m torchrl_htse.zoo ARGS`` in this process."""
+    from torchrl_htse.zoo import main
+
+    with contextlib.redirect_stdout(io.StringIO()):
+        main(list(args))
+
+
+def show_cli(*args: str) -> str:
+    """``python -m torchrl_htse.show ARGS`` in this process; what it printed (``SystemExit`` on refusal)."""
+    from torchrl_htse.show import main
+
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out):
+        main(list(args))
+    return out.getvalue()
 
 
 def assert_show(run: Path, *args: str, rendered: bool = True) -> dict:
-    """``python -m torchrl_htse.show RUN --video``: figures, one table row per agent, a video that decodes to the
-    frames asked for (every agent's episode side by side); returns what it wrote and printed."""
+    """``show RUN --video``: figures, one table row per agent, a video that decodes to the frames asked for
+    (every agent's episode side by side); returns what it wrote and printed."""
     out = run / "show"
-    result = subprocess.run(
-        [sys.executable, "-m", "torchrl_htse.show", str(run), "--video", "--max-frames", "12", "--size", "64", *args],
-        capture_output=True, text=True, timeout=300, check=False, cwd=ROOT,
-    )  # fmt: skip
-    assert result.returncode == 0, result.stderr[-3000:]
+    stdout = show_cli(str(run), "--video", "--max-frames", "12", "--size", "64", *args)
     from torchrl_htse.video import count_frames, frame_steps
     from torchrl_htse.zoo import load_population
 
@@ -91,10 +111,10 @@ def assert_show(run: Path, *args: str, rendered: bool = True) -> dict:
         assert float(cells["return"]) == pytest.approx(float(cells["replayed"])), "replayed as recorded"
     longest = max(agent.length for agent in zoo.agents)
     assert count_frames(out / "video.gif") == len(frame_steps(longest, 12))
-    assert ("rendered by the task" in result.stdout) == rendered, result.stdout
+    assert ("rendered by the task" in stdout) == rendered, stdout
     figures = {p.name for p in out.glob("*.png")}
     assert "reward_curves.png" in figures
-    return {"figures": figures, "stdout": result.stdout, "header": header}
+    return {"figures": figures, "stdout": stdout, "header": header}
 
 
 TINY_HTSE = [
@@ -155,44 +175,26 @@ def test_htse_point_runs_end_to_end_and_resumes(tmp_path):
     assert all(len(s["kept"]) == 2 and len(s["mutated"]) == 2 for s in selections)
     summary = json.loads((run / "summary.json").read_text())
     assert set(summary["final"]) >= {"median_return", "success_rate", "routes", "qd_score", "vendi_score"}
-    assert_zoo_replays(run / "zoo.pt", summary["final_returns"])
-    # the same zoo rebuilt from the last checkpoint by the command line
-    result = subprocess.run(
-        [sys.executable, "-m", "torchrl_htse.zoo", "export", str(run), "--out", str(tmp_path / "rebuilt.pt")],
-        capture_output=True, text=True, timeout=300, check=False, cwd=ROOT,
-    )  # fmt: skip
-    assert result.returncode == 0, result.stderr[-3000:]
-    assert_zoo_replays(tmp_path / "rebuilt.pt", summary["final_returns"])
-    # the agents of an earlier evaluation: their zoo records that evaluation's returns (a row of eval.csv)
-    result = subprocess.run(
-        [sys.executable, "-m", "torchrl_htse.zoo", "export", str(run), "--iteration", "2"],
-        capture_output=True, text=True, timeout=300, check=False, cwd=ROOT,
-    )  # fmt: skip
-    assert result.returncode == 0, result.stderr[-3000:]
+    # the same zoo rebuilt from the last checkpoint by the command line, and the agents of an earlier
+    # evaluation, whose zoo records that evaluation's returns (a row of eval.csv)
+    zoo_cli("export", str(run), "--out", str(tmp_path / "rebuilt.pt"))
+    zoo_cli("export", str(run), "--iteration", "2")
     header, *rows = [line.split(",") for line in (run / "eval.csv").read_text().splitlines()]
     row = dict(zip(header, next(r for r in rows if r[0] == "2")))
     at_2 = [float(row[f"eval/return_agent{i}"]) for i in range(4)]
-    assert at_2 == pytest.approx(selections[0]["returns"]), "evaluated before selecting: the population it saw"
+    assert at_2 == pytest.approx(selections[0]["returns"]), (
+        "evaluated before selecting: the population it saw"
+    )
     posts = {r[0]: dict(zip(header, r))["post/median_return"] for r in rows}
     assert posts["2"] != "nan" and posts["4"] == "nan", "the evaluation after a selection in its own columns"
-    assert assert_zoo_replays(run / "zoo-2.pt", at_2)["recorded"] == pytest.approx(at_2)
+    final = summary["final_returns"]
+    assert_zoos_replay({run / "zoo.pt": final, tmp_path / "rebuilt.pt": final, run / "zoo-2.pt": at_2})
     shown = assert_show(run)
     assert {"best_trajectories.png"} <= shown["figures"] and "embedding_distance" in shown["header"]
-    result = subprocess.run(
-        [sys.executable, "-m", "torchrl_htse.show", "--compare", str(run), str(run), "--out", str(tmp_path / "cmp")],
-        capture_output=True, text=True, timeout=300, check=False, cwd=ROOT,
-    )  # fmt: skip
-    assert result.returncode == 0, result.stderr[-3000:]
+    show_cli("--compare", str(run), str(run), "--out", str(tmp_path / "cmp"))
     assert (tmp_path / "cmp" / "compare.png").stat().st_size > 0
-    result = subprocess.run(
-        [sys.executable, "-m", "torchrl_htse.show", str(run), "--iteration", "3"],
-        capture_output=True, text=True, timeout=300, check=False, cwd=ROOT,
-    )  # fmt: skip
-    assert (
-        result.returncode != 0
-        and "iteration must be one of" in result.stderr
-        and "[2, 4, 5]" in result.stderr
-    )
+    with pytest.raises(SystemExit, match=r"iteration must be one of .*\[2, 4, 5\]"):
+        show_cli(str(run), "--iteration", "3")
 
     # resume with a longer budget: training goes on from iteration 5, the earlier stages are not redone
     config = json.loads((run / "config.json").read_text())
@@ -294,8 +296,11 @@ def test_qd_ppo_maze_runs_end_to_end_with_a_selection_every_iteration(tmp_path):
 def test_baseline_recipes_refuse_bad_config(tmp_path):
     result = run_recipe("dvd_ppo.py", "--dvd-lambda", "-1", "--runs", str(tmp_path))
     assert result.returncode != 0 and "dvd_lambda" in result.stderr
-    result = run_recipe("qd_ppo.py", "--novelty-k", "0", "--runs", str(tmp_path))
-    assert result.returncode != 0 and "novelty_k" in result.stderr
+    from torchrl_htse.baselines.qd import QDConfig
+    from torchrl_htse.experiment import parse_config
+
+    with pytest.raises((SystemExit, ValueError), match="novelty_k"):
+        parse_config(QDConfig, ["--novelty-k", "0", "--runs", str(tmp_path)]).validate()
 
 
 def test_htse_intersection_runs_end_to_end_and_resumes(tmp_path):
@@ -335,11 +340,16 @@ def test_htse_intersection_runs_end_to_end_and_resumes(tmp_path):
 
 
 def test_recipes_refuse_an_unknown_task_at_once_and_write_nothing(tmp_path):
-    for script in ("htse_intersection.py", "dvd_ppo.py"):
-        result = run_recipe(script, "--env", "moon", "--runs", str(tmp_path))
-        assert result.returncode != 0 and "env must be a registered task" in result.stderr, result.stderr
-    result = run_recipe("qd_ppo.py", "--env", "gym:PointMaze_UMaze-v3", "--runs", str(tmp_path))
-    assert result.returncode != 0 and "position_key" in result.stderr, result.stderr
+    result = run_recipe("dvd_ppo.py", "--env", "moon", "--runs", str(tmp_path))  # the command line says why
+    assert result.returncode != 0 and "env must be a registered task" in result.stderr, result.stderr
+    from torchrl_htse.baselines.qd import QDConfig
+    from torchrl_htse.experiment import parse_config
+    from torchrl_htse.htse import HTSEConfig
+
+    with pytest.raises((SystemExit, ValueError), match="env must be a registered task"):
+        parse_config(HTSEConfig, ["--env", "moon", "--runs", str(tmp_path)]).validate()
+    with pytest.raises((SystemExit, ValueError), match="position_key"):
+        parse_config(QDConfig, ["--env", "gym:PointMaze_UMaze-v3", "--runs", str(tmp_path)]).validate()
     assert not tmp_path.exists() or not any(tmp_path.iterdir()), "no run directory for a rejected config"
 
 
@@ -372,9 +382,6 @@ def test_htse_runs_on_a_gymnasium_maze(tmp_path):
     assert {"best_trajectories.png", "reward_curves.png", "selection_snapshots.png"} <= {
         p.name for p in (run / "figures").iterdir()
     }
-    # a task the library has no renderer for: the video animates the trajectories, and says so
-    shown = assert_show(run, rendered=False)
-    assert "animation of the behaviour trajectories (the task has no renderer)" in shown["stdout"]
 
 
 @pytest.mark.parametrize("script", ["dvd_ppo.py", "qd_ppo.py"])

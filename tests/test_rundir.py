@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass
 
+import numpy as np
 import pytest
 import torch
 
@@ -98,7 +99,16 @@ def test_reward_curves_mark_mutations():
         torch.arange(0, 100, 10), -torch.rand(10, 4) * 100, mutations=[(50, [1, 3])], signed_log_scale=True
     )
     ax = fig.axes[0]
-    assert len(ax.lines) == 4 + 1
-    assert sum(len(c.get_offsets()) for c in ax.collections) == 2
+    assert len(ax.lines) == 1 + 4 + 1, "the median, every agent, the selection"
+    crosses = [
+        c for c in ax.collections if len(c.get_offsets()) and c.get_offsets().shape[-1] == 2 and c.get_paths()
+    ]
+    marked = [c for c in crosses if c.get_offsets()[:, 0].tolist() == [50.0, 50.0]]
+    assert len(marked) == 1, "a cross on each mutated agent's curve at the selection"
+    median = ax.lines[0].get_ydata()  # the median of the agents at each evaluation
+    agents = torch.tensor(np.array([line.get_ydata() for line in ax.lines[1:5]]))
+    assert torch.allclose(
+        torch.as_tensor(median, dtype=torch.float32), agents.quantile(0.5, dim=0).float(), atol=1e-5
+    )
     with pytest.raises(ValueError, match="returns"):
         plot_reward_curves(torch.arange(3), torch.rand(4, 2))

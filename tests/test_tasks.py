@@ -237,6 +237,7 @@ def test_a_task_without_success_or_routes_is_graded_on_returns_and_behaviour():
 
 
 # -- the example (the docs' code blocks run in tests/test_readme.py) ---------------------------------
+@pytest.mark.slow  # the same path as test_recipes.py::test_htse_runs_on_a_gymnasium_maze, through the example
 def test_own_env_example_runs_htse_on_point_maze(tmp_path):
     example = ROOT / "examples" / "htse_own_env.py"
     assert len(example.read_text().splitlines()) <= 40
