@@ -69,7 +69,11 @@ def main(argv: list[str] | None = None) -> list[dict]:
         ray.init(num_cpus=k, include_dashboard=False, log_to_driver=False)
         try:
             cfg = HTSEConfig.for_task(
-                "intersection", num_agents=args.agents, envs_per_agent=args.envs, collector_workers=k, ray="local"
+                "intersection",
+                num_agents=args.agents,
+                envs_per_agent=args.envs,
+                collector_workers=k,
+                ray="local",
             )
             population = make_population(cfg)
             remote, push = time_batches(population, args.repeats)
