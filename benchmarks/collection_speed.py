@@ -17,31 +17,17 @@ Run: ``python benchmarks/collection_speed.py`` (under a minute on two cores).
 from __future__ import annotations
 
 import argparse
-import time
-from collections.abc import Callable
 from pathlib import Path
 
 import torch
 from _results import write_results
+from _timing import interleaved_best_seconds
 from torchrl.envs import RewardSum
 
 from torchrl_htse.experiment import make_population
 from torchrl_htse.htse import HTSEConfig
 
 RESULTS = Path(__file__).parent / "results" / "collection_speed.json"
-
-
-def best_seconds(fns: dict[str, Callable[[], object]], repeats: int) -> dict[str, float]:
-    """Best time of each callable over ``repeats`` rounds after a warm-up, taking turns in each round."""
-    for fn in fns.values():
-        fn()
-    best = dict.fromkeys(fns, float("inf"))
-    for _ in range(repeats):
-        for name, fn in fns.items():
-            start = time.perf_counter()
-            fn()
-            best[name] = min(best[name], time.perf_counter() - start)
-    return best
 
 
 def measure(num_agents: int, envs: int, steps: int, repeats: int) -> dict:
@@ -52,7 +38,7 @@ def measure(num_agents: int, envs: int, steps: int, repeats: int) -> dict:
     batches = iter(population.collector)
     env = cfg.task.build((num_agents, envs), seed=cfg.seed).append_transform(RewardSum())
     torch.set_num_threads(1)
-    best = best_seconds(
+    best = interleaved_best_seconds(
         {
             "collector": lambda: next(batches),
             "env": lambda: env.rollout(steps, break_when_any_done=False),

@@ -27,12 +27,11 @@ from __future__ import annotations
 import argparse
 import json
 import platform
-import time
-from collections.abc import Callable
 from pathlib import Path
 
 import torch
 import torchrl
+from _timing import interleaved_best_seconds
 from tensordict.nn import NormalParamExtractor, TensorDictModule
 from torch import nn
 from torchrl.collectors import Collector
@@ -68,23 +67,6 @@ def single_actor(net: TensorDictModule) -> ProbabilisticActor:
         distribution_kwargs={"low": spec.space.low, "high": spec.space.high},
         return_log_prob=True,
     )
-
-
-def interleaved_best_seconds(fns: dict[str, Callable[[], object]], repeats: int) -> dict[str, float]:
-    """Best time of each callable over ``repeats`` rounds, the callables taking turns in each round.
-
-    Taking turns spreads load from other processes over all of them alike; the best of several
-    timings is the one least disturbed by such load.
-    """
-    for fn in fns.values():
-        fn()  # warm-up
-    best = dict.fromkeys(fns, float("inf"))
-    for _ in range(repeats):
-        for name, fn in fns.items():
-            start = time.perf_counter()
-            fn()
-            best[name] = min(best[name], time.perf_counter() - start)
-    return best
 
 
 # --- collection -----------------------------------------------------------------------------------
