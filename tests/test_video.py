@@ -105,3 +105,16 @@ def test_trajectory_frames_draw_the_path_so_far():
     frames = trajectory_frames(None, evaluation.positions, evaluation.lengths, [0, 8], size=48)
     drawn = (frames[0] != 255).any(-1).sum((1, 2))
     assert drawn[1] > drawn[0], "the last frame shows the whole path"
+
+
+def test_show_refuses_bad_settings_before_doing_anything(tmp_path):
+    from torchrl_htse.show import show
+
+    with pytest.raises(ValueError, match="size must be an int >= 16"):
+        show(tmp_path, size=4)
+    with pytest.raises(ValueError, match="max_frames must be an int >= 2"):
+        show(tmp_path, max_frames=1)
+    with pytest.raises(ValueError, match="video_format"):
+        show(tmp_path, video_format="avi")
+    with pytest.raises(ValueError, match="neither a run directory"):
+        show(tmp_path)

@@ -217,6 +217,10 @@ def show(
     source = Path(source)
     if video_format not in ("gif", "mp4"):
         raise ValueError(f"video_format must be 'gif' or 'mp4', got {video_format!r}")
+    if isinstance(size, bool) or not isinstance(size, int) or size < 16:
+        raise ValueError(f"size must be an int >= 16 (pixels per agent panel), got {size!r}")
+    if isinstance(max_frames, bool) or not isinstance(max_frames, int) or max_frames < 2:
+        raise ValueError(f"max_frames must be an int >= 2, got {max_frames!r}")
     zoo_path, run_dir = _zoo_of(source, iteration)
     if out is None:
         out = run_dir / "show" if source.is_dir() else source.with_name(f"{source.stem}-show")
