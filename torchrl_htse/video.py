@@ -284,7 +284,7 @@ def episode_video(
     """The evaluation episodes of ``agents`` side by side, ``[F, H, W, 3]``, and how they were drawn.
 
     The task's own :attr:`~torchrl_htse.tasks.Task.render` is used where it has one and it works here;
-    otherwise the behaviour trajectories are animated with matplolib, and the returned note says why.
+    otherwise the behaviour trajectories are animated with matplotlib, and the returned note says why.
     """
     agents = [int(a) for a in agents]
     if not agents:
