@@ -30,6 +30,7 @@ nav:
   - Recipes: recipes.md
   - What a run leaves: inspecting-runs.md
   - Results: results.md
+  - Reproducing the paper: reproducing.md
   - Tasks: tasks.md
   - Your own environment: your-own-environment.md
   - The method: method.md
