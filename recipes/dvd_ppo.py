@@ -41,7 +41,7 @@ def main(cfg: Config) -> dict:
     with RecipeRun(cfg, "dvd_ppo") as run:
         cfg = run.cfg  # the saved config when resuming
         seed_everything(cfg.seed)
-        torch.set_num_threads(1)  # physics threads and small vmapped networks: one torch thread is fastest
+        torch.set_num_threads(1)  # collection: small networks between physics calls, one thread is fastest
         resumed = run.resume_state()
 
         # 1. N fresh agents; their PPO update carries DvD's term -lambda log det(K)
@@ -53,7 +53,8 @@ def main(cfg: Config) -> dict:
         # 2-3. train all agents jointly with this iteration's lambda; the bandit learns from the best return
         for iteration, batch in run.iterations(population.collector, first):
             dvd.coef = schedule.sample()
-            stats = population.ppo.update(batch)
+            with run.timed("update", threads=cfg.training_threads()):  # gradient steps split across cores
+                stats = population.ppo.update(batch)
             population.collector.update_policy_weights_()
             run.log(
                 iteration,

@@ -45,7 +45,7 @@ def main(cfg: HTSEConfig) -> dict:
     with RecipeRun(cfg, "htse") as run:
         cfg = run.cfg  # the saved config when resuming
         seed_everything(cfg.seed)
-        torch.set_num_threads(1)  # physics threads and small vmapped networks: one torch thread is fastest
+        torch.set_num_threads(1)  # collection: small networks between physics calls, one thread is fastest
         resumed = run.resume_state()
 
         # 1-2. trajectory data from the novelty-seeking policy, then the embedding model and pi_psi(s, z)
@@ -69,13 +69,15 @@ def main(cfg: HTSEConfig) -> dict:
 
         # 4. train every agent for return; every M iterations select K by DPP and mutate the rest
         for iteration, batch in run.iterations(population.collector, first):
-            stats = population.ppo.update(batch)
+            with run.timed("update", threads=cfg.training_threads()):  # gradient steps split across cores
+                stats = population.ppo.update(batch)
             population.collector.update_policy_weights_()
             run.log(iteration, {f"train/{k}": v.nanmean().item() for k, v in stats.items()})
             if cfg.selects_after(iteration):
-                before = report.snapshot(iteration, population.collector)
-                event = controller.select(iteration, before)
-                report.record_selection(event, controller.events, before)
+                with run.timed("selection"):
+                    before = report.snapshot(iteration, population.collector)
+                    event = controller.select(iteration, before)
+                    report.record_selection(event, controller.events, before)
             report.evaluate(iteration, population.collector)
             run.checkpoint(iteration, population=population, controller=controller, report=report)
 

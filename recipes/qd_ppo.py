@@ -41,7 +41,7 @@ def main(cfg: Config) -> dict:
     with RecipeRun(cfg, "qd_ppo") as run:
         cfg = run.cfg  # the saved config when resuming
         seed_everything(cfg.seed)
-        torch.set_num_threads(1)  # physics threads and small vmapped networks: one torch thread is fastest
+        torch.set_num_threads(1)  # collection: small networks between physics calls, one thread is fastest
         resumed = run.resume_state()
 
         # 1. N fresh agents on two shared critics: quality (task reward) and diversity (novelty reward)
@@ -53,13 +53,15 @@ def main(cfg: Config) -> dict:
         for iteration, batch in run.iterations(population.collector, first):
             # 2. the diversity half is rewarded for final positions far from the archive's
             novelty = selection.novelty_reward(batch)
-            stats = population.ppo.update(batch)
+            with run.timed("update", threads=cfg.training_threads()):  # gradient steps split across cores
+                stats = population.ppo.update(batch)
             population.collector.update_policy_weights_()
             run.log(iteration, {**{f"train/{k}": v.nanmean().item() for k, v in stats.items()}, **novelty})
             # 3. Pareto selection over all agents seen on (return, novelty); new halves
-            before = report.snapshot(iteration, population.collector)
-            event = selection.select(iteration, before)
-            report.record_selection(event, selection.events, before)
+            with run.timed("selection"):
+                before = report.snapshot(iteration, population.collector)
+                event = selection.select(iteration, before)
+                report.record_selection(event, selection.events, before)
             report.evaluate(iteration, population.collector)
             run.checkpoint(iteration, population=population, selection=selection, report=report)
 

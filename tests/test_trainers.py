@@ -43,12 +43,33 @@ from torchrl_htse.tasks import POINT
         ("max_steps", 10),  # a gym:<id> option on a registered task
         ("gym_kwargs", '{"a": 1}'),
         ("seed", -1),
+        ("train_threads", 0),
     ],
 )
 def test_config_validation_names_the_field(field, value):
     cfg = HTSEConfig(**{field: value})
     with pytest.raises(ValueError, match=field):
         cfg.validate()
+
+
+def test_gradient_steps_get_their_own_thread_count_and_collection_keeps_one(monkeypatch):
+    from torchrl_htse.experiment import _config, torch_threads
+
+    monkeypatch.setattr(_config, "usable_cores", lambda: 16)
+    assert HTSEConfig().training_threads() == 4  # small networks: at most 4 by default
+    assert HTSEConfig(train_threads=6).training_threads() == 6
+    assert HTSEConfig(collector_workers=2).training_threads() == 1  # workers collect beside the update
+    monkeypatch.setattr(_config, "usable_cores", lambda: 1)
+    assert HTSEConfig().training_threads() == 1
+    before = torch.get_num_threads()
+    with pytest.raises(RuntimeError, match="inside"):
+        with torch_threads(2):
+            assert torch.get_num_threads() == 2
+            raise RuntimeError("inside")
+    assert torch.get_num_threads() == before  # restored after an error too
+    with pytest.raises(ValueError, match="threads must be a positive int"):
+        with torch_threads(0):
+            pass
 
 
 def test_selections_stop_before_the_final_iterations():

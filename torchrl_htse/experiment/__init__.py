@@ -10,6 +10,7 @@
   :class:`RunDirectory`, the folder itself.
 * :class:`PopulationReport`: evaluation rows, selection records, figures and summary.
 * :class:`Selector`, :class:`SelectionRecord`: the protocol of the algorithms that select.
+* :func:`torch_threads`: torch's thread count for one phase (one beside the physics, more for gradient steps).
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ from ._report import PopulationReport, kept_agents
 from ._run import RecipeRun, rng_state, seed_everything, set_rng_state
 from ._rundir import RunDirectory, atomic_write_bytes, truncate_rows
 from ._selection import SelectionRecord, Selector
+from ._threads import torch_threads, usable_cores
 
 __all__ = [
     "Evaluation",
@@ -45,5 +47,7 @@ __all__ = [
     "rng_state",
     "seed_everything",
     "set_rng_state",
+    "torch_threads",
     "truncate_rows",
+    "usable_cores",
 ]

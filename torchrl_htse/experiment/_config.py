@@ -15,6 +15,7 @@ from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any, ClassVar, TypeVar
 
+from torchrl_htse.experiment._threads import MAX_DEFAULT_TRAIN_THREADS, usable_cores
 from torchrl_htse.population import PPO_DEFAULTS
 from torchrl_htse.tasks import Task, resolve_task
 
@@ -93,6 +94,9 @@ class PopulationConfig:
     ray: str | None = None
     """collect on Ray workers: 'local' (a cluster on this machine), or the address of a running cluster
     (auto, host:6379, ray://host:10001)"""
+    train_threads: int | None = None
+    """torch threads of the gradient steps (PPO updates, the embedding model's fit; collection keeps one);
+    default: the usable cores, at most 4, when collection runs in this process, else 1"""
     eval_interval: int = 10
     """iterations between deterministic evaluations of all agents"""
     checkpoint_interval: int = 10
@@ -127,6 +131,7 @@ class PopulationConfig:
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
             raise ValueError(f"seed must be an int >= 0, got {self.seed!r}")
         require_positive_ints(self, "collector_workers")
+        require_positive_ints(self, "train_threads", allow_none=True)
         if self.envs_per_agent % self.collector_workers:
             raise ValueError(
                 f"collector_workers must divide envs_per_agent = {self.envs_per_agent} (each worker steps "
@@ -136,6 +141,21 @@ class PopulationConfig:
             raise ValueError(f"ray must be None, 'local' or a Ray cluster address, got {self.ray!r}")
         if self.wandb_mode not in ("offline", "online", "disabled"):
             raise ValueError(f"wandb_mode must be offline, online or disabled, got {self.wandb_mode!r}")
+
+    def training_threads(self) -> int:
+        """Torch threads for gradient steps: :attr:`train_threads`, or its default on this machine.
+
+        Examples:
+            >>> PopulationConfig(train_threads=3).training_threads()
+            3
+            >>> PopulationConfig(collector_workers=2).training_threads()  # the workers collect beside it
+            1
+        """
+        if self.train_threads is not None:
+            return self.train_threads
+        if self.collector_workers > 1 or self.ray is not None:
+            return 1
+        return min(usable_cores(), MAX_DEFAULT_TRAIN_THREADS)
 
     @property
     def task(self) -> Task:

@@ -98,12 +98,13 @@ class PopulationReport:
         before, self._before = self._before, None
         if not (force or iteration % cfg.eval_interval == 0 or iteration == cfg.iterations):
             return None
-        after = evaluate_population(collector, self.task, seed=self.eval_seed)
-        selected = before is not None and before[0] == iteration
-        evaluation, policy = (before[1], before[2]) if selected else (after, None)
-        self.iterations.append(iteration)
-        self.returns.append(evaluation.returns)
-        self.keep_agents(iteration, collector, policy=policy)
+        with self.run.timed("evaluate"):
+            after = evaluate_population(collector, self.task, seed=self.eval_seed)
+            selected = before is not None and before[0] == iteration
+            evaluation, policy = (before[1], before[2]) if selected else (after, None)
+            self.iterations.append(iteration)
+            self.returns.append(evaluation.returns)
+            self.keep_agents(iteration, collector, policy=policy)
         row = {f"eval/{k}": v for k, v in evaluation.metrics.items()}
         row.update({f"eval/return_agent{i}": r for i, r in enumerate(evaluation.returns.tolist())})
         row.update(
@@ -179,7 +180,8 @@ class PopulationReport:
 
     def finish(self, collector, **extra: Any) -> dict[str, Any]:
         """Final evaluation, figures and ``summary.json``; returns the summary."""
-        final = self.final = evaluate_population(collector, self.task, seed=self.eval_seed)
+        with self.run.timed("evaluate"):
+            final = self.final = evaluate_population(collector, self.task, seed=self.eval_seed)
         if self.iterations:
             save_figure(
                 plot_reward_curves(
@@ -202,6 +204,7 @@ class PopulationReport:
             if final.route_classes is None
             else [final.route_name_of(i) for i in range(len(final.returns))],
             "wall_time_s": time.perf_counter() - self.started,
+            "seconds": self.run.timings(),
             "run_dir": str(self.run.path),
             **extra,
         }

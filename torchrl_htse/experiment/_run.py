@@ -5,7 +5,9 @@ from __future__ import annotations
 import dataclasses
 import os
 import random
+import time
 from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -15,6 +17,7 @@ from tqdm import tqdm
 
 from ._config import PopulationConfig, config_from_dict
 from ._rundir import RunDirectory, read_json, truncate_rows
+from ._threads import torch_threads
 
 CHECKPOINT = "last.pt"
 
@@ -49,6 +52,8 @@ class RecipeRun:
       ``cfg.wandb`` (offline unless ``cfg.wandb_mode`` says otherwise);
     * :meth:`save` writes the checkpoint atomically, with its hash; :meth:`restore` also writes one at the
       start of the population stage, so that a run killed anywhere resumes exactly;
+    * :meth:`timed` adds a block's wall time to :attr:`seconds` (collection is timed by :meth:`iterations`),
+      which the report writes to ``summary.json``: where a run's time went;
     * used as a context manager (``with RecipeRun(cfg, "htse") as run:``) it closes its loggers at the end,
       and an error that stops the run says in which stage and at which iteration, and what to resume from.
 
@@ -82,6 +87,9 @@ class RecipeRun:
         self._bar: tqdm | None = None
         self.stage = "setup"  #: the stage running now (the progress bar's name), for error messages
         self.step = 0  #: the last iteration (or step) logged
+        self.started = time.perf_counter()
+        #: wall seconds per timed part of this process's run (:meth:`timed`; ``collect`` from :meth:`iterations`)
+        self.seconds: dict[str, float] = {}
 
     def __enter__(self) -> RecipeRun:
         return self
@@ -209,13 +217,48 @@ class RecipeRun:
             self._bar.set_postfix(**values)
 
     def iterations(self, collector, first: int) -> Iterator[tuple[int, Any]]:
-        """Yield ``(iteration, batch)`` for iterations ``first + 1 .. cfg.iterations`` with a progress bar."""
+        """Yield ``(iteration, batch)`` for iterations ``first + 1 .. cfg.iterations`` with a progress bar.
+
+        The time spent collecting the batches is added to ``seconds["collect"]``.
+        """
         bar = self.progress(first, self.cfg.iterations, "population")
         batches = iter(collector)
         for iteration in range(first + 1, self.cfg.iterations + 1):
-            yield iteration, next(batches)
+            with self.timed("collect"):
+                batch = next(batches)
+            yield iteration, batch
             bar.update(1)
         bar.close()
+
+    @contextmanager
+    def timed(self, name: str, *, threads: int | None = None) -> Iterator[None]:
+        """Adds the block's wall time to ``seconds[name]``; with ``threads``, runs it on that many torch threads.
+
+        Examples:
+            >>> import tempfile
+            >>> from torchrl_htse.htse import HTSEConfig
+            >>> run = RecipeRun(HTSEConfig(runs=tempfile.mkdtemp(), progress=False), "htse")
+            >>> with run.timed("update", threads=1):
+            ...     pass
+            >>> list(run.seconds)
+            ['update']
+        """
+        start = time.perf_counter()
+        try:
+            if threads is None:
+                yield
+            else:
+                with torch_threads(threads):
+                    yield
+        finally:
+            self.seconds[name] = self.seconds.get(name, 0.0) + time.perf_counter() - start
+
+    def timings(self) -> dict[str, float]:
+        """:attr:`seconds`, with ``total``: this process's time since the run started (a resumed run: since resuming)."""
+        return {
+            **{k: round(v, 2) for k, v in self.seconds.items()},
+            "total": round(time.perf_counter() - self.started, 2),
+        }
 
     def close(self) -> None:
         if self._bar is not None:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import torch
+from tqdm import tqdm
 
 from torchrl_htse.data import NoveltySearchPolicy, TrajectoryDataset
 from torchrl_htse.experiment import Population, RecipeRun, rng_state, set_rng_state
@@ -30,7 +31,10 @@ def collect_trajectory_dataset(cfg: HTSEConfig, run: RecipeRun) -> TrajectoryDat
     bar = run.progress(0, cfg.data_frames, "1/3 data policy")
     step = 0
     while frames < cfg.data_frames:
-        stats = policy.step()
+        # novelty distances and PPO split across cores; the physics steps in between are single-threaded
+        # below 256 copies (default_nthread), so they do not compete with torch's threads
+        with run.timed("data", threads=cfg.training_threads()):
+            stats = policy.step()
         frames += int(stats["frames"])
         step += 1
         bar.update(int(stats["frames"]))
@@ -57,6 +61,21 @@ def fit_embedding_model(
     loss = TrajectoryEmbeddingLoss(vae, z_actor, contrastive_coef=cfg.alpha, temperature=cfg.temperature)
     optimizer = torch.optim.Adam(loss.parameters(), lr=cfg.embedding_lr)
     bar = run.progress(0, cfg.embedding_steps, "2/3 embedding model")
+    with run.timed("embedding", threads=cfg.training_threads()):  # LSTM steps split across cores
+        _fit(cfg, dataset, loss, optimizer, run, bar)
+    bar.close()
+    return vae, z_actor
+
+
+def _fit(
+    cfg: HTSEConfig,
+    dataset: TrajectoryDataset,
+    loss: TrajectoryEmbeddingLoss,
+    optimizer: torch.optim.Optimizer,
+    run: RecipeRun,
+    bar: tqdm,
+) -> None:
+    """The embedding model's gradient steps, logged every 25 steps."""
     for step in range(1, cfg.embedding_steps + 1):
         out = loss(dataset.sample(cfg.embedding_batch))
         terms = {k: out[k] for k in out.keys() if k.startswith("loss_")}
@@ -77,8 +96,6 @@ def fit_embedding_model(
             row["embedding/loss"] = total.item()
             bar.set_postfix(loss=f"{total.item():.3f}")
             run.log(step, row, file="embedding.csv")
-    bar.close()
-    return vae, z_actor
 
 
 def trajectory_embedding_stage(cfg: HTSEConfig, run: RecipeRun) -> tuple[TrajectoryVAE, ZConditionedActor]:

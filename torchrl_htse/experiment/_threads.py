@@ -1,0 +1,54 @@
+"""Torch's thread count per phase of a run: one thread beside the physics, more for gradient steps.
+
+Collection steps small networks between native physics calls: there one torch thread is fastest
+(more only wake idle threads). Gradient steps (the PPO update, the embedding model's fit) run alone
+and their batched matrix products and elementwise operations split across cores: on two cores a
+POINT update takes 0.19 s with two threads against 0.24 s with one.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Iterator
+from contextlib import contextmanager
+
+import torch
+
+__all__ = ["MAX_DEFAULT_TRAIN_THREADS", "torch_threads", "usable_cores"]
+
+#: The default gradient-step thread count is at most this: these networks are too small for more.
+MAX_DEFAULT_TRAIN_THREADS = 4
+
+
+def usable_cores() -> int:
+    """The CPU cores this process may run on (its affinity mask where the OS has one)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # macOS, Windows
+        return os.cpu_count() or 1
+
+
+@contextmanager
+def torch_threads(threads: int) -> Iterator[None]:
+    """Runs the block with ``torch.set_num_threads(threads)``, then restores the previous count.
+
+    Examples:
+        >>> import torch
+        >>> torch.set_num_threads(1)
+        >>> with torch_threads(2):
+        ...     torch.get_num_threads()
+        2
+        >>> torch.get_num_threads()
+        1
+    """
+    if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
+        raise ValueError(f"threads must be a positive int, got {threads!r}")
+    before = torch.get_num_threads()
+    if threads == before:
+        yield
+        return
+    torch.set_num_threads(threads)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
