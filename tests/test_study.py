@@ -21,6 +21,7 @@ from pathlib import Path
 import pytest
 import ray
 
+from torchrl_htse._cores import usable_cores
 from torchrl_htse.study import RayBackend, RunSpec, Study, run_study
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -170,7 +171,7 @@ def test_a_failing_run_is_reported_after_its_retries_and_the_others_finish(broke
 
 #: a stand-in recipe: writes config.json and a summary whose median_return is seed * gae_lambda
 FAKE_RECIPE = """
-import argparse, json, pathlib
+import argparse, json, os, pathlib
 parser = argparse.ArgumentParser()
 for flag in ("--env", "--seed", "--gae-lambda", "--runs", "--resume"):
     parser.add_argument(flag)
@@ -181,7 +182,8 @@ run.mkdir(parents=True)
 config = {"env": args.env, "seed": int(args.seed), "gae_lambda": float(args.gae_lambda)}
 (run / "config.json").write_text(json.dumps(config))
 final = {"median_return": config["seed"] * config["gae_lambda"], "routes": 1}
-(run / "summary.json").write_text(json.dumps({"final": final}))
+summary = {"final": final, "omp_num_threads": os.environ.get("OMP_NUM_THREADS")}
+(run / "summary.json").write_text(json.dumps(summary))
 """
 
 
@@ -214,6 +216,13 @@ def test_a_sweep_writes_each_cell_in_its_folder_and_the_mean_over_seeds(tmp_path
         for seed in (1, 3):
             config = json.loads(next((out / "runs" / cell / f"seed{seed}").glob("*/config.json")).read_text())
             assert config == {"env": "maze", "seed": seed, "gae_lambda": float(cell.split("=")[1])}
+            summary = json.loads(
+                next((out / "runs" / cell / f"seed{seed}").glob("*/summary.json")).read_text()
+            )
+            # two jobs at a time: each run's gradient steps get half the cores
+            assert summary["omp_num_threads"] == os.environ.get(
+                "OMP_NUM_THREADS", str(max(1, usable_cores() // 2))
+            )
     rows = json.loads((out / "sweep.json").read_text())["results"]
     assert [row["cell"] for row in rows] == ["gae_lambda=1.0", "gae_lambda=0.5"]  # best median_return first
     assert [row["metrics"]["median_return"]["mean"] for row in rows] == [2.0, 1.0]

@@ -8,24 +8,17 @@ POINT update takes 0.19 s with two threads against 0.24 s with one.
 
 from __future__ import annotations
 
-import os
 from collections.abc import Iterator
 from contextlib import contextmanager
 
 import torch
 
+from torchrl_htse._cores import usable_cores
+
 __all__ = ["MAX_DEFAULT_TRAIN_THREADS", "torch_threads", "usable_cores"]
 
 #: The default gradient-step thread count is at most this: these networks are too small for more.
 MAX_DEFAULT_TRAIN_THREADS = 4
-
-
-def usable_cores() -> int:
-    """The CPU cores this process may run on (its affinity mask where the OS has one)."""
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:  # macOS, Windows
-        return os.cpu_count() or 1
 
 
 @contextmanager

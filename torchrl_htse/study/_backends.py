@@ -7,6 +7,8 @@ from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 from typing import Any, Protocol
 
+from torchrl_htse._cores import usable_cores
+
 from ._execute import Attempt, run_attempt
 from ._spec import RunSpec
 
@@ -34,6 +36,9 @@ class Backend(Protocol):
 class LocalBackend:
     """Every run a subprocess of this machine, ``jobs`` at a time.
 
+    With several jobs each run gets its share of the cores as ``OMP_NUM_THREADS`` (unless it is set
+    already), which is what a recipe's gradient steps use (``train_threads``).
+
     Examples:
         >>> LocalBackend(jobs=2).describe()
         {'backend': 'local', 'jobs': 2, 'nodes': 1}
@@ -47,6 +52,10 @@ class LocalBackend:
         if not isinstance(jobs, int) or jobs < 1:
             raise ValueError(f"jobs must be a positive integer, got {jobs!r}")
         self.jobs = jobs
+        #: OMP_NUM_THREADS of each run (None: inherited)
+        self.threads = (
+            None if jobs == 1 or "OMP_NUM_THREADS" in os.environ else max(1, usable_cores() // jobs)
+        )
         self._pool: ThreadPoolExecutor | None = None
 
     def __enter__(self) -> LocalBackend:
@@ -64,7 +73,7 @@ class LocalBackend:
     def submit(self, spec: RunSpec, root: Path, python: str, attempt: int) -> Future[Attempt]:
         if self._pool is None:
             raise RuntimeError("LocalBackend.submit outside `with backend:`")
-        return self._pool.submit(run_attempt, spec, str(root), python, attempt)
+        return self._pool.submit(run_attempt, spec, str(root), python, attempt, threads=self.threads)
 
     def describe(self) -> dict[str, Any]:
         return {"backend": "local", "jobs": self.jobs, "nodes": 1}

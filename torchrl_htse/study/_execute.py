@@ -58,7 +58,9 @@ def _add_wall_time(folder: Path, seconds: float) -> None:
     path.write_text(json.dumps({"wall_time_s": previous + seconds}) + "\n")
 
 
-def run_attempt(spec: RunSpec, root: str, python: str, attempt: int = 1) -> Attempt:
+def run_attempt(
+    spec: RunSpec, root: str, python: str, attempt: int = 1, *, threads: int | None = None
+) -> Attempt:
     """Run ``spec`` once: fresh, resumed from its run directory's checkpoint, or not at all if it has finished.
 
     Args:
@@ -66,6 +68,9 @@ def run_attempt(spec: RunSpec, root: str, python: str, attempt: int = 1) -> Atte
         root: the recipe's working directory.
         python: the interpreter.
         attempt: which attempt this is (written in ``log.txt``).
+
+    Keyword Args:
+        threads: the recipe's ``OMP_NUM_THREADS`` (its share of the cores); None inherits this process's.
 
     Raises:
         FileNotFoundError: if ``root``, ``python`` or the run's folder is missing on this machine (on a
@@ -99,6 +104,7 @@ def run_attempt(spec: RunSpec, root: str, python: str, attempt: int = 1) -> Atte
             stdout=log,
             stderr=subprocess.STDOUT,
             cwd=root,
+            env=None if threads is None else {**os.environ, "OMP_NUM_THREADS": str(threads)},
             check=False,
             preexec_fn=functools.partial(_die_with_parent, os.getpid()),
         )
