@@ -108,7 +108,12 @@ POINT = navigation_task(
     POINT_LAYOUT,
     point_route_class,
     POINT_ROUTES,
-    defaults={"htse": POINT_HTSE_DEFAULTS},
+    defaults={
+        "htse": POINT_HTSE_DEFAULTS,
+        # equal tuning on seeds 100-101 (benchmarks/results/tuning_point/dvd_point): 0.50 of the agents
+        # at the goal with 1.0, 0.25 with 0.95
+        "dvd": {"gae_lambda": 1.0},
+    },
     description="a point mass goes round a wall to a goal, above or below (200 steps)",
 )
 
