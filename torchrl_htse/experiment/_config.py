@@ -96,7 +96,9 @@ class PopulationConfig:
     (auto, host:6379, ray://host:10001)"""
     train_threads: int | None = None
     """torch threads of the gradient steps (PPO updates, the embedding model's fit; collection keeps one);
-    default: the usable cores, at most 4, when collection runs in this process, else 1"""
+    default: the usable cores (OMP_NUM_THREADS, else the affinity mask), at most 4, when collection runs in
+    this process, else 1. Several runs started by hand on one machine: give each 1 (more threads than
+    cores stall every parallel step; a study sets OMP_NUM_THREADS for its runs)"""
     eval_interval: int = 10
     """iterations between deterministic evaluations of all agents"""
     checkpoint_interval: int = 10
