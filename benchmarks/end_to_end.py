@@ -1,0 +1,92 @@
+"""A recipe's default run end to end: where its time goes, stage by stage, and what it found.
+
+Runs ``recipes/<recipe>.py --seed S`` for each ``--seeds`` (one after the other, alone on the machine
+for the times to mean anything) and reads each run's ``summary.json``: the wall seconds per part
+(``seconds``: the data policy, the embedding model's fit, collection, PPO updates, evaluations,
+selections, and the process's total) and the final population (success rate, successful routes,
+median return). ``--from-runs DIR ...`` reads finished run directories instead of running.
+
+Prints a table and writes ``benchmarks/results/end_to_end_<task>.json`` (the goal of the speed work:
+the default POINT run in at most 6 minutes on 2 cores).
+
+Run: ``python benchmarks/end_to_end.py [--recipe htse_point] [--env point] [--seeds 0 1 2]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+from _results import ROOT, write_results
+
+RESULTS = Path(__file__).parent / "results"
+PARTS = ("data", "embedding", "collect", "update", "evaluate", "selection")
+
+
+def run_recipe(recipe: str, env: str, seed: int, runs: Path, extra: list[str]) -> Path:
+    """Runs the recipe once; returns its run directory."""
+    folder = runs / f"seed{seed}"
+    command = [sys.executable, str(ROOT / "recipes" / f"{recipe}.py"), "--env", env, "--seed", str(seed)]
+    command += ["--runs", str(folder), "--no-progress", *extra]
+    subprocess.run(command, check=True)
+    (run_dir,) = [p for p in folder.iterdir() if (p / "summary.json").exists()]
+    return run_dir
+
+
+def row_of(run_dir: Path) -> dict:
+    """One table row from a finished run directory."""
+    summary = json.loads((run_dir / "summary.json").read_text())
+    config = json.loads((run_dir / "config.json").read_text())
+    seconds = summary.get("seconds")
+    if seconds is None:
+        raise ValueError(f"{run_dir}: summary.json has no 'seconds' (a run from before they were recorded)")
+    final = summary["final"]
+    row = {"task": summary["task"], "seed": config["seed"], "train_threads": config.get("train_threads")}
+    row.update({f"{part}_s": seconds.get(part) for part in PARTS})
+    row["total_s"] = seconds["total"]
+    row["total_min"] = seconds["total"] / 60
+    row.update(
+        {
+            "success_rate": final.get("success_rate"),
+            "routes_successful": final.get("routes_successful"),
+            "median_return": final["median_return"],
+        }
+    )
+    return row
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--recipe", default="htse_point", help="a recipe of recipes/ (without .py)")
+    parser.add_argument("--env", default="point")
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    parser.add_argument("--from-runs", type=Path, nargs="+", default=None, help="finished run directories")
+    parser.add_argument("--out", type=Path, default=None, help="default: results/end_to_end_<env>.json")
+    parser.add_argument("--commit", default=None, help="with --from-runs: the commit they ran at (default: now)")
+    args, extra = parser.parse_known_args()
+    if args.from_runs:
+        run_dirs = list(args.from_runs)
+    else:
+        runs = Path(tempfile.mkdtemp(prefix="end_to_end-"))
+        run_dirs = [run_recipe(args.recipe, args.env, seed, runs, extra) for seed in args.seeds]
+    rows = [row_of(run_dir) for run_dir in run_dirs]
+    print(f"{'seed':>4} " + " ".join(f"{p:>9}" for p in (*PARTS, "total")) + "  success  routes")
+    for row in rows:
+        parts = " ".join(f"{row[f'{p}_s'] or 0:>9.1f}" for p in (*PARTS, "total"))
+        print(f"{row['seed']:>4} {parts}  {row['success_rate']!s:>7}  {row['routes_successful']!s:>6}")
+    out = args.out or RESULTS / f"end_to_end_{args.env}.json"
+    write_results(out, "end_to_end", rows, commit=args.commit, recipe=args.recipe, env=args.env, cores=_cores())
+
+
+def _cores() -> int:
+    from torchrl_htse.experiment import usable_cores
+
+    return usable_cores()
+
+
+if __name__ == "__main__":
+    main()
