@@ -20,8 +20,10 @@ its checkpoint (``--retries``, default 2) and then reported, and the others go o
   side by side (``speeds.png`` on the intersection): the run directories do not keep the final
   positions, so the recipes' own figures are placed next to each other;
 * ``table.md`` and ``compare.json``: final median-agent return, success rate, route classes found
-  (all / among successful agents), QD-score, coverage, Vendi score, wall time and the frames each
-  method collected, as mean +- std over seeds.
+  (all / among successful agents), QD-score, coverage, Vendi score (and the collision rate where the
+  task has one), wall time and the frames each method collected, as mean and 95% bootstrap interval
+  over seeds; a permutation test of HTSE against each baseline; and which route classes (the
+  intersection: driving styles) the agents at the goal took, in how many seeds.
 
 All methods get the same population budget: num_agents, envs_per_agent, steps_per_iteration and
 iterations (defaults: the HTSE recipe's). HTSE's novelty-seeking data policy collects frames on top
@@ -97,6 +99,7 @@ TABLE_METRICS: tuple[tuple[str, str], ...] = (
     ("qd_score", "QD-score"),
     ("coverage", "coverage"),
     ("vendi_score", "Vendi score"),
+    ("collision_rate", "collision rate"),  # the intersection's: a column only where some run has it
 )
 BOOTSTRAP_SAMPLES = 2000
 
@@ -308,6 +311,46 @@ def significance_rows(
     return rows
 
 
+def successful_routes(summary: dict[str, Any]) -> list[str] | None:
+    """The route classes (styles on the intersection) of a run's agents at the goal at the end, or None.
+
+    None where the task has no routes or no success test, or the summary predates ``reached_goal``.
+
+    Examples:
+        >>> successful_routes({"routes": ["above", "below", "above"], "reached_goal": [True, False, True]})
+        ['above']
+    """
+    routes, reached = summary.get("routes"), summary.get("reached_goal")
+    if routes is None or reached is None:
+        return None
+    return sorted({route for route, ok in zip(routes, reached, strict=True) if ok})
+
+
+def route_seed_counts(runs: dict[int, dict[str, Any]]) -> dict[str, int] | None:
+    """How many seeds have each route class among their successful agents (None where unknown)."""
+    per_seed = [successful_routes(r["summary"]) for r in runs.values()]
+    if any(routes is None for routes in per_seed):
+        return None
+    counts: dict[str, int] = {}
+    for routes in per_seed:
+        for route in routes:
+            counts[route] = counts.get(route, 0) + 1
+    return dict(sorted(counts.items(), key=lambda item: (-item[1], item[0])))
+
+
+def routes_table(rows: list[dict[str, Any]]) -> str:
+    """Per method, the route classes among successful agents and in how many seeds each appears."""
+    lines = ["| method | seeds with an agent at the goal | route classes among successful agents (seeds) |"]
+    lines.append("|---|---|---|")
+    for row in rows:
+        counts, reached = row.get("successful_routes"), row.get("seeds_with_success")
+        if counts is None:
+            continue
+        shown = ", ".join(f"{route} ({n}/{len(row['seeds'])})" for route, n in counts.items()) or "none"
+        lines.append(f"| {row['method']} | {reached}/{len(row['seeds'])} | {shown} |")
+    return "\n".join(lines) + "\n" if len(lines) > 2 else ""
+
+
 def mean_std(values: list[float]) -> tuple[float, float]:
     """Mean and sample standard deviation (0 for one value)."""
     return statistics.fmean(values), statistics.stdev(values) if len(values) > 1 else 0.0
@@ -374,6 +417,11 @@ def table_rows(results: dict[str, dict[int, dict[str, Any]]]) -> list[dict[str, 
                 row[key] = {**dict(zip(("mean", "std"), mean_std(values))), "low": low, "high": high}
             else:
                 row[key] = None
+        row["successful_routes"] = route_seed_counts(runs)
+        row["seeds_with_success"] = sum(
+            bool(r["summary"].get("reached_goal") and any(r["summary"]["reached_goal"]))
+            for r in runs.values()
+        )
         row["wall_time_s"] = dict(zip(("mean", "std"), mean_std([r["wall_time_s"] for r in runs.values()])))
         ppo = [r["ppo_frames"] for r in runs.values()]
         data = [r["data_frames"] for r in runs.values()]
@@ -433,6 +481,9 @@ def markdown_table(rows: list[dict[str, Any]], env: str, jobs: int = 1, nodes: i
         "wall time (s)",
         "frames",
     ]
+    collisions = any(row.get("collision_rate") is not None for row in rows)
+    if collisions:
+        header.insert(-2, "collision rate")
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for row in rows:
         cells = [
@@ -447,6 +498,8 @@ def markdown_table(rows: list[dict[str, Any]], env: str, jobs: int = 1, nodes: i
             _fmt(row["wall_time_s"], 0),
             _frames(row),
         ]
+        if collisions:
+            cells.insert(-2, _fmt(row.get("collision_rate"), 2))
         lines.append("| " + " | ".join(cells) + " |")
     budget = rows[0]["budget"] if rows else {}
     lines += [
@@ -502,6 +555,12 @@ def aggregate(
             "\nHTSE against each baseline: two-sided permutation test of the difference in means over seeds "
             "(every split of the pooled runs).\n\n" + significance_table(tests)
             if tests
+            else ""
+        )
+        + (
+            "\nAt the end of each run: the route classes of the agents at the goal, and how many seeds have "
+            "each.\n\n" + routes_table(rows)
+            if routes_table(rows)
             else ""
         )
     )

@@ -29,15 +29,28 @@ def run_compare(*args: str) -> subprocess.CompletedProcess:
 
 
 def table_cells(out: Path, table: int = 0) -> dict[str, list[str]]:
-    """The rows of the ``table``-th table of table.md (0: the methods, 1: HTSE against the baselines)."""
+    """The rows of the ``table``-th table of table.md (0: the methods, 1: HTSE against the baselines, 2: routes)."""
     tables = [t for t in (out / "table.md").read_text().split("\n\n") if t.startswith("| ")]
     lines = [line for line in tables[table].splitlines() if line.startswith("| ")]
     rows = [[cell.strip() for cell in line.strip("|").split("|")] for line in lines[1:]]
-    return {row[0] if table == 0 else f"{row[0]} vs {row[2].split()[0]}": row[1:] for row in rows}
+    return {row[0] if table != 1 else f"{row[0]} vs {row[2].split()[0]}": row[1:] for row in rows}
 
 
 sys.path.insert(0, str(ROOT / "benchmarks"))
-from compare import bootstrap_mean_interval, permutation_test  # noqa: E402
+from compare import bootstrap_mean_interval, permutation_test, route_seed_counts  # noqa: E402
+
+
+def test_route_counts_say_in_how_many_seeds_each_route_reached_the_goal():
+    def run(routes, reached):
+        return {"summary": {"routes": routes, "reached_goal": reached}}
+
+    runs = {
+        0: run(["above", "below", "did not pass"], [True, True, False]),
+        1: run(["above", "above", "did not pass"], [True, False, False]),
+        2: run(["below", "did not pass"], [False, False]),  # a route taken, but not to the goal
+    }
+    assert route_seed_counts(runs) == {"above": 2, "below": 1}
+    assert route_seed_counts({0: {"summary": {"routes": None, "reached_goal": None}}}) is None
 
 
 def test_permutation_test_is_exact_on_small_samples_and_finds_a_clear_difference():
@@ -82,7 +95,16 @@ def test_compare_runs_every_method_and_aggregates(tmp_path):
     assert set(tests) == {f"{m} vs {b}" for m in ("success_rate", "routes_successful", "qd_score") for b in ("DvD-PPO", "QD-PPO")}  # fmt: skip
     assert all(cells[-1] in ("yes", "no") and 0 < float(cells[-2]) <= 1 for cells in tests.values())
 
+    routes = table_cells(out, 2)  # route classes among the agents at the goal, per method
+    assert list(routes) == ["HTSE", "DvD-PPO", "QD-PPO"]
     payload = json.loads((out / "compare.json").read_text())
+    for row in payload["results"]:
+        reached = [
+            any(json.loads((out / run / "summary.json").read_text())["reached_goal"]) for run in row["runs"]
+        ]
+        assert routes[row["method"]][0] == f"{sum(reached)}/2" == f"{row['seeds_with_success']}/2"
+        assert isinstance(row["successful_routes"], dict)
+
     assert payload["benchmark"] == "compare" and payload["env"] == "point"
     assert payload["commit"] and payload["command"].startswith("python benchmarks/compare.py --seeds 2")
     assert len(payload["tests"]) == 6 and all(row["configs"] for row in payload["results"])

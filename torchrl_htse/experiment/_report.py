@@ -203,6 +203,7 @@ class PopulationReport:
             "routes": None
             if final.route_classes is None
             else [final.route_name_of(i) for i in range(len(final.returns))],
+            "reached_goal": None if final.reached_goal is None else final.reached_goal.tolist(),
             "wall_time_s": time.perf_counter() - self.started,
             "seconds": self.run.timings(),
             "run_dir": str(self.run.path),
