@@ -53,6 +53,7 @@ def main(cfg: Config) -> dict:
         # 2-3. train all agents jointly with this iteration's lambda; the bandit learns from the best return
         for iteration, batch in run.iterations(population.collector, first):
             dvd.coef = schedule.sample()
+            population.ppo.set_lr(cfg.learning_rate(iteration))  # constant, or annealed (--anneal-lr)
             with run.timed("update", threads=cfg.training_threads()):  # gradient steps split across cores
                 stats = population.ppo.update(batch)
             population.collector.update_policy_weights_()
@@ -61,6 +62,7 @@ def main(cfg: Config) -> dict:
                 {
                     **{f"train/{k}": v.nanmean().item() for k, v in stats.items()},
                     "train/dvd_lambda": dvd.coef,
+                    "train/lr": population.ppo.lr,
                 },
             )
             evaluation = report.evaluate(iteration, population.collector)

@@ -69,10 +69,17 @@ def main(cfg: HTSEConfig) -> dict:
 
         # 4. train every agent for return; every M iterations select K by DPP and mutate the rest
         for iteration, batch in run.iterations(population.collector, first):
+            population.ppo.set_lr(cfg.learning_rate(iteration))  # constant, or annealed (--anneal-lr)
             with run.timed("update", threads=cfg.training_threads()):  # gradient steps split across cores
                 stats = population.ppo.update(batch)
             population.collector.update_policy_weights_()
-            run.log(iteration, {f"train/{k}": v.nanmean().item() for k, v in stats.items()})
+            run.log(
+                iteration,
+                {
+                    **{f"train/{k}": v.nanmean().item() for k, v in stats.items()},
+                    "train/lr": population.ppo.lr,
+                },
+            )
             if cfg.selects_after(iteration):
                 with run.timed("selection"):
                     before = report.snapshot(iteration, population.collector)

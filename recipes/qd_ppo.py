@@ -53,10 +53,12 @@ def main(cfg: Config) -> dict:
         for iteration, batch in run.iterations(population.collector, first):
             # 2. the diversity half is rewarded for final positions far from the archive's
             novelty = selection.novelty_reward(batch)
+            population.ppo.set_lr(cfg.learning_rate(iteration))  # constant, or annealed (--anneal-lr)
             with run.timed("update", threads=cfg.training_threads()):  # gradient steps split across cores
                 stats = population.ppo.update(batch)
             population.collector.update_policy_weights_()
-            run.log(iteration, {**{f"train/{k}": v.nanmean().item() for k, v in stats.items()}, **novelty})
+            train = {f"train/{k}": v.nanmean().item() for k, v in stats.items()}
+            run.log(iteration, {**train, "train/lr": population.ppo.lr, **novelty})
             # 3. Pareto selection over all agents seen on (return, novelty); new halves
             with run.timed("selection"):
                 before = report.snapshot(iteration, population.collector)

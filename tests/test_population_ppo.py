@@ -195,6 +195,24 @@ def test_one_update_lowers_the_loss_on_a_fixed_batch(batch):
     assert (after < before).all(), (before, after)
 
 
+def test_set_lr_changes_every_agents_step_size(batch):
+    actor, critic, _, _ = make_agents(seed=3)
+    ppo = PopulationPPO(actor, critic, num_epochs=1, minibatch_size=10**6, lr=1e-3)  # one gradient step
+    assert ppo.lr == pytest.approx(1e-3)
+    ppo.set_lr(2.5e-4)
+    assert ppo.lr == 2.5e-4 and all(g["lr"] == 2.5e-4 for g in ppo.optimizer.param_groups)
+    before = [p.detach().clone() for p in ppo.optimizer.param_groups[0]["params"]]
+    ppo.update(batch.clone())
+    steps = [
+        (p.detach() - b).abs().max().item() for p, b in zip(ppo.optimizer.param_groups[0]["params"], before)
+    ]
+    assert (
+        0 < max(steps) <= 2.5e-4 * 1.01
+    )  # Adam moves each weight by at most about lr a step (one step here)
+    with pytest.raises(ValueError, match="lr: expected a positive finite float"):
+        ppo.set_lr(0.0)
+
+
 def test_collected_log_probs_are_the_ones_the_loss_recomputes_at_saturation():
     """Full-speed policies saturate tanh in float32: the ratio must still start at exactly 1."""
     actor, critic, nets, _ = make_agents(seed=5)

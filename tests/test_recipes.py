@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import csv
 import io
 import json
 import subprocess
@@ -235,6 +236,12 @@ def test_htse_maze_runs_end_to_end(tmp_path):
     assert config["env"] == "maze"
     summary = json.loads((run / "summary.json").read_text())
     assert all(" | " in route for route in summary["routes"]), "MAZE route names, one per agent"
+    assert len(summary["reached_goal"]) == 4 and {"collect", "update", "selection", "total"} <= set(
+        summary["seconds"]
+    )
+    with open(run / "metrics.csv") as f:
+        lrs = [float(row["train/lr"]) for row in csv.DictReader(f)]
+    assert lrs == pytest.approx([3e-4, 2e-4, 1e-4])  # --anneal-lr: linearly over the 3 iterations
     assert "best_trajectories.png" in assert_show(run)["figures"]
 
 
@@ -272,7 +279,15 @@ def test_dvd_ppo_runs_end_to_end_and_resumes(tmp_path):
 
 def test_qd_ppo_maze_runs_end_to_end_with_a_selection_every_iteration(tmp_path):
     result = run_recipe(
-        "qd_ppo.py", *TINY_BASELINE, "--env", "maze", "--iterations", "3", "--runs", str(tmp_path)
+        "qd_ppo.py",
+        *TINY_BASELINE,
+        "--env",
+        "maze",
+        "--iterations",
+        "3",
+        "--anneal-lr",
+        "--runs",
+        str(tmp_path),
     )
     assert result.returncode == 0, result.stderr[-3000:]
     (run,) = tmp_path.iterdir()
@@ -290,6 +305,12 @@ def test_qd_ppo_maze_runs_end_to_end_with_a_selection_every_iteration(tmp_path):
     summary = json.loads((run / "summary.json").read_text())
     assert summary["selection"].startswith("Pareto") and summary["selections"] == 3
     assert all(" | " in route for route in summary["routes"]), "MAZE route names, one per agent"
+    assert len(summary["reached_goal"]) == 4 and {"collect", "update", "selection", "total"} <= set(
+        summary["seconds"]
+    )
+    with open(run / "metrics.csv") as f:
+        lrs = [float(row["train/lr"]) for row in csv.DictReader(f)]
+    assert lrs == pytest.approx([3e-4, 2e-4, 1e-4])  # --anneal-lr: linearly over the 3 iterations
     assert "best_trajectories.png" in assert_show(run)["figures"]
 
 

@@ -81,6 +81,8 @@ class PopulationConfig:
     """PPO iterations of the population"""
     lr: float = PPO_DEFAULTS.lr
     """Adam learning rate (paper: 3e-4)"""
+    anneal_lr: bool = False
+    """decay the learning rate linearly over the iterations, to lr / iterations at the last (CleanRL's PPO)"""
     minibatch_size: int = PPO_DEFAULTS.minibatch_size
     """PPO minibatch, samples per agent (paper: 128)"""
     gamma: float = PPO_DEFAULTS.gamma
@@ -143,6 +145,20 @@ class PopulationConfig:
             raise ValueError(f"ray must be None, 'local' or a Ray cluster address, got {self.ray!r}")
         if self.wandb_mode not in ("offline", "online", "disabled"):
             raise ValueError(f"wandb_mode must be offline, online or disabled, got {self.wandb_mode!r}")
+
+    def learning_rate(self, iteration: int) -> float:
+        """The learning rate of PPO iteration ``iteration`` (1-based): ``lr``, or annealed with :attr:`anneal_lr`.
+
+        Examples:
+            >>> cfg = PopulationConfig(lr=1e-3, iterations=4, anneal_lr=True)
+            >>> [cfg.learning_rate(i) for i in (1, 2, 4)]
+            [0.001, 0.00075, 0.00025]
+            >>> PopulationConfig(lr=1e-3).learning_rate(300)
+            0.001
+        """
+        if not self.anneal_lr:
+            return self.lr
+        return self.lr * (1.0 - (iteration - 1) / self.iterations)
 
     def training_threads(self) -> int:
         """Torch threads for gradient steps: :attr:`train_threads`, or its default on this machine.

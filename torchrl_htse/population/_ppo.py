@@ -475,6 +475,24 @@ class PopulationPPO(nn.Module):
         entropy = -dist.log_prob(sample).reshape(n, -1).mean(-1)
         return {"kl": kl, "clip_fraction": clip_fraction, "entropy": entropy}
 
+    def set_lr(self, lr: float) -> None:
+        """Sets the learning rate of every agent (and of the shared critics), e.g. for an annealed schedule.
+
+        Raises:
+            ValueError: if ``lr`` is not a positive finite float.
+        """
+        if isinstance(lr, bool) or not isinstance(lr, int | float) or not 0 < lr < float("inf"):
+            raise ValueError(f"lr: expected a positive finite float, got {lr!r}.")
+        for optimizer in (self.optimizer, self.critic_optimizer):
+            if optimizer is not None:
+                for group in optimizer.param_groups:
+                    group["lr"] = float(lr)
+
+    @property
+    def lr(self) -> float:
+        """The agents' learning rate now."""
+        return float(self.optimizer.param_groups[0]["lr"])
+
     # ------------------------------------------------------------------ per-agent operations
     def reset_agent(
         self,
