@@ -66,7 +66,9 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     parser.add_argument("--from-runs", type=Path, nargs="+", default=None, help="finished run directories")
     parser.add_argument("--out", type=Path, default=None, help="default: results/end_to_end_<env>.json")
-    parser.add_argument("--commit", default=None, help="with --from-runs: the commit they ran at (default: now)")
+    parser.add_argument(
+        "--commit", default=None, help="with --from-runs: the commit they ran at (default: now)"
+    )
     args, extra = parser.parse_known_args()
     if args.from_runs:
         run_dirs = list(args.from_runs)
@@ -79,7 +81,9 @@ def main() -> None:
         parts = " ".join(f"{row[f'{p}_s'] or 0:>9.1f}" for p in (*PARTS, "total"))
         print(f"{row['seed']:>4} {parts}  {row['success_rate']!s:>7}  {row['routes_successful']!s:>6}")
     out = args.out or RESULTS / f"end_to_end_{args.env}.json"
-    write_results(out, "end_to_end", rows, commit=args.commit, recipe=args.recipe, env=args.env, cores=_cores())
+    write_results(
+        out, "end_to_end", rows, commit=args.commit, recipe=args.recipe, env=args.env, cores=_cores()
+    )
 
 
 def _cores() -> int:
