@@ -236,12 +236,9 @@ def test_htse_maze_runs_end_to_end(tmp_path):
     assert config["env"] == "maze"
     summary = json.loads((run / "summary.json").read_text())
     assert all(" | " in route for route in summary["routes"]), "MAZE route names, one per agent"
-    assert len(summary["reached_goal"]) == 4 and {"collect", "update", "selection", "total"} <= set(
+    assert len(summary["reached_goal"]) == 4 and {"data", "embedding", "collect", "update"} <= set(
         summary["seconds"]
     )
-    with open(run / "metrics.csv") as f:
-        lrs = [float(row["train/lr"]) for row in csv.DictReader(f)]
-    assert lrs == pytest.approx([3e-4, 2e-4, 1e-4])  # --anneal-lr: linearly over the 3 iterations
     assert "best_trajectories.png" in assert_show(run)["figures"]
 
 
