@@ -113,6 +113,9 @@ POINT = navigation_task(
         # equal tuning on seeds 100-101 (benchmarks/results/tuning_point/dvd_point): 0.50 of the agents
         # at the goal with 1.0, 0.25 with 0.95
         "dvd": {"gae_lambda": 1.0},
+        # the same sweep for QD-PPO (benchmarks/results/tuning_point/qd_point): 0.25 at the goal with 1.0,
+        # 0.15 with 0.95
+        "qd": {"gae_lambda": 1.0},
     },
     description="a point mass goes round a wall to a goal, above or below (200 steps)",
 )
