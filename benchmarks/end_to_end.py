@@ -23,6 +23,8 @@ from pathlib import Path
 
 from _results import ROOT, write_results
 
+from torchrl_htse._cores import usable_cores
+
 RESULTS = Path(__file__).parent / "results"
 PARTS = ("data", "embedding", "collect", "update", "evaluate", "selection")
 
@@ -82,14 +84,8 @@ def main() -> None:
         print(f"{row['seed']:>4} {parts}  {row['success_rate']!s:>7}  {row['routes_successful']!s:>6}")
     out = args.out or RESULTS / f"end_to_end_{args.env}.json"
     write_results(
-        out, "end_to_end", rows, commit=args.commit, recipe=args.recipe, env=args.env, cores=_cores()
+        out, "end_to_end", rows, commit=args.commit, recipe=args.recipe, env=args.env, cores=usable_cores()
     )
-
-
-def _cores() -> int:
-    from torchrl_htse.experiment import usable_cores
-
-    return usable_cores()
 
 
 if __name__ == "__main__":
