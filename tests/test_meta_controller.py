@@ -15,7 +15,7 @@ from torchrl_htse.population import PopulationPPO
 N, E = 4, 2
 
 
-def build(num_keep=2, theta=0.5, interval=3, seed=0):
+def build(num_keep=2, theta=0.5, interval=3, seed=0, elitist=False):
     torch.manual_seed(seed)
     z_actor = ZConditionedActor(6, 2, num_cells=(32,), return_log_prob=True)
     vae = TrajectoryVAE.from_dims(6, hidden_size=8)
@@ -36,6 +36,7 @@ def build(num_keep=2, theta=0.5, interval=3, seed=0):
         window=20,
         route_class=PointEnv.route_class,
         generator=torch.Generator().manual_seed(seed),
+        elitist=elitist,
     )
     return controller
 
@@ -190,10 +191,67 @@ def test_selections_evaluate_for_the_given_steps_and_follow_the_selector_protoco
     assert isinstance(controller, Selector)
     event = controller.select(5, evaluate_population(controller.collector, POINT, seed=controller.eval_seed))
     assert isinstance(event, SelectionRecord) and event.iteration == 5 and len(event.kept) == 2
-    assert event.scalars == {"select/log_det": event.log_det}
+    assert event.scalars == {"select/log_det": event.log_det, "select/restored": 0.0}
     with pytest.raises(ValueError, match="eval_steps"):
         MetaController(
             controller.z_actor, controller.vae, controller.collector, controller.ppo, num_keep=2, interval=3,
             eval_steps=0,
+        )  # fmt: skip
+    controller.collector.shutdown()
+
+
+def test_elitist_selection_brings_back_the_kept_agents_that_training_made_worse():
+    controller = build(num_keep=2, theta=0.9, elitist=True)
+    controller.initialize()
+    first = controller.select_and_mutate(iteration=3)
+    population, critics = controller.collector.population, controller.ppo.critic_population
+    snapshot = {
+        i: (population.get_agent(i), critics.get_agent(i), controller.z[i].clone()) for i in first.kept
+    }
+    assert [k.slot for k in controller.kept] == first.kept
+    assert [k.ret for k in controller.kept] == [first.returns[i] for i in first.kept]
+    # "training" moves every agent, and the evaluation now finds each of them far worse than before
+    for i in range(N):
+        population.set_agent(i, population.get_agent(i).apply(lambda p: p + 0.5 * torch.randn_like(p)))
+    controller.collector.update_policy_weights_()
+    rollout, _ = controller.evaluate()
+    rollout["next", "reward"] = rollout["next", "reward"] - 100.0
+    second = controller.select_and_mutate(iteration=6, rollout=rollout)
+
+    assert second.kept == [] and len(second.restored) == 2 and len(second.mutated) == N - 2
+    assert sorted(second.restored) == [0, 1]  # the first free slots
+    assert sorted(origin for _, origin in second.restored.values()) == first.kept
+    assert sorted(second.elite_returns) == sorted(first.returns[i] for i in first.kept)
+    for slot, (iteration, origin) in second.restored.items():
+        actor, critic, z = snapshot[origin]
+        assert iteration == 3
+        torch.testing.assert_close(population.get_agent(slot), actor)
+        torch.testing.assert_close(critics.get_agent(slot), critic)
+        torch.testing.assert_close(controller.z[slot], z)
+    assert second.scalars["select/restored"] == 2.0
+    # they stay the candidates with what was measured of them then, and survive a checkpoint
+    assert sorted(k.ret for k in controller.kept) == sorted(second.elite_returns)
+    other = build(seed=1, elitist=True)
+    other.load_state_dict(controller.state_dict())
+    assert [(k.iteration, k.slot, k.ret) for k in other.kept] == [
+        (k.iteration, k.slot, k.ret) for k in controller.kept
+    ]
+    torch.testing.assert_close(other.kept[0].actor, controller.kept[0].actor)
+    assert other.events[-1].restored == second.restored
+    controller.collector.shutdown()
+    other.collector.shutdown()
+
+
+def test_plain_selection_keeps_no_earlier_agents():
+    controller = build(num_keep=2)
+    controller.initialize()
+    controller.select_and_mutate(iteration=3)
+    event = controller.select_and_mutate(iteration=6)
+    assert controller.kept == [] and event.restored == {} and event.elite_returns == []
+    assert len(event.kept) == 2 and len(event.mutated) == N - 2
+    with pytest.raises(ValueError, match="elitist"):
+        MetaController(
+            controller.z_actor, controller.vae, controller.collector, controller.ppo, num_keep=2, interval=3,
+            elitist=1,
         )  # fmt: skip
     controller.collector.shutdown()

@@ -5,6 +5,7 @@ from __future__ import annotations
 import contextlib
 import csv
 import io
+import itertools
 import json
 import subprocess
 import sys
@@ -219,6 +220,33 @@ def test_htse_point_trains_the_last_population_without_selections(tmp_path):
     (run,) = tmp_path.iterdir()
     assert [s["iteration"] for s in json.loads((run / "selections.json").read_text())] == [2]
     assert json.loads((run / "summary.json").read_text())["selections"] == 1
+
+
+def test_htse_elitist_selection_carries_its_kept_agents_across_a_resume(tmp_path):
+    args = [*TINY_HTSE, "--elitist", "--final-iterations", "0", "--runs", str(tmp_path)]
+    result = run_recipe("htse_point.py", *args, "--iterations", "5")
+    assert result.returncode == 0, result.stderr[-3000:]
+    (run,) = tmp_path.iterdir()
+    config = json.loads((run / "config.json").read_text())
+    assert config["elitist"] is True
+    config["iterations"] = 7
+    (run / "config.json").write_text(json.dumps(config))
+    result = run_recipe("htse_point.py", "--resume", str(run))
+    assert result.returncode == 0, result.stderr[-3000:]
+    selections = json.loads((run / "selections.json").read_text())
+    assert [s["iteration"] for s in selections] == [2, 4, 6]
+    assert selections[0]["elite_returns"] == [], "nothing kept before the first selection"
+    for before, after in itertools.pairwise(selections):
+        # the candidates from earlier are what the previous selection kept, with the returns measured then:
+        # the agents it kept from the population, and the earlier ones it brought back
+        kept = sorted(before["returns"][i] for i in before["kept"])
+        assert len(after["elite_returns"]) == 2
+        from_population = [r for r in after["elite_returns"] if r in kept]
+        assert sorted(from_population) == kept
+        assert all(r in before["elite_returns"] for r in after["elite_returns"] if r not in kept)
+        assert len(after["kept"]) + len(after["restored"]) == 2 and len(after["mutated"]) == 2
+    header = (run / "selections.csv").read_text().splitlines()[0].split(",")
+    assert "select/restored" in header
 
 
 def test_htse_recipe_refuses_bad_config(tmp_path):

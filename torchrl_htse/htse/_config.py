@@ -49,6 +49,9 @@ class HTSEConfig(PopulationConfig):
     final_iterations: int | None = 0
     """iterations at the end of the run with no selection: the last population trains for return only
     (0: select every M iterations up to the end, as the paper does; None: one interval, M)"""
+    elitist: bool = False
+    """plus selection: the K agents the previous selection kept compete again as they were then, so a
+    route that training lost since can come back (off: the paper's selection among the current agents)"""
     exploration_scale: float | None = 1.0
     """initial action-noise scale (pre-tanh) of every new agent: behaviour cloning fits the mean only;
     1.0 is the data policy's initial scale; None keeps the cloned head's"""

@@ -100,16 +100,46 @@ class SelectionEvent:
     route_classes: list[int] | None
     log_det: float
     new_z: dict[int, list[float]] = field(default_factory=dict)
+    #: elitist selection: slot -> ``[iteration, slot]`` of the earlier selection whose kept agent it received
+    restored: dict[int, list[int]] = field(default_factory=dict)
+    #: elitist selection: the returns of the earlier kept agents that were candidates too
+    elite_returns: list[float] = field(default_factory=list)
 
     def to_dict(self) -> dict[str, Any]:
         out = asdict(self)
         out["new_z"] = {str(k): v for k, v in self.new_z.items()}
+        out["restored"] = {str(k): v for k, v in self.restored.items()}
         return out
+
+    @classmethod
+    def from_dict(cls, state: dict[str, Any]) -> SelectionEvent:
+        """The event :meth:`to_dict` wrote (JSON keys back to slot numbers)."""
+        return cls(
+            **{
+                **state,
+                "new_z": {int(k): v for k, v in state["new_z"].items()},
+                "restored": {int(k): v for k, v in state.get("restored", {}).items()},
+            }
+        )
 
     @property
     def scalars(self) -> dict[str, float]:
-        """The ``select/`` columns of ``selections.csv``: the log-determinant of the kept set's kernel."""
-        return {"select/log_det": self.log_det}
+        """The ``select/`` columns of ``selections.csv``: the log-determinant of the kept set's kernel and how
+        many slots received an earlier kept agent (elitist selection; 0 otherwise)."""
+        return {"select/log_det": self.log_det, "select/restored": float(len(self.restored))}
+
+
+@dataclass
+class KeptAgent:
+    """An agent as a selection kept it: its weights, code and what that selection measured of it."""
+
+    actor: TensorDictBase
+    critic: TensorDictBase | None
+    z: torch.Tensor
+    ret: float
+    embedding: torch.Tensor
+    iteration: int
+    slot: int
 
 
 class MetaController:
@@ -124,6 +154,12 @@ class MetaController:
     * :meth:`select`: the same from an evaluation the caller made (the
       :class:`~torchrl_htse.experiment.Selector` protocol, shared with QD-PPO's Pareto selection);
     * :meth:`step`: call once per training iteration; selects every ``interval`` iterations.
+
+    With ``elitist=True`` the selection is a "plus" selection, (mu + lambda) in evolution-strategy terms:
+    the K agents kept by the previous selection, as they were then (weights, critic, code, and the return
+    and embedding measured then, on the same evaluation starts), are candidates next to the current N,
+    so the DPP picks K of N + K. A kept agent that training has since moved off a good route comes back
+    in a slot that would otherwise be mutated. Off by default (the paper selects among the current agents).
 
     Args:
         z_actor: the trained z-aligned policy pi_psi(s, z).
@@ -143,6 +179,7 @@ class MetaController:
         generator: random generator of the ``z`` samples.
         exploration_scale: initial action-noise scale of every (re)initialised agent, see
             :meth:`ZConditionedActor.clone_with_fixed_z`; ``None`` keeps the cloned head's scale.
+        elitist: the agents kept by the previous selection compete again, as they were then (see above).
     """
 
     def __init__(
@@ -161,6 +198,7 @@ class MetaController:
         eval_steps: int | None = None,
         generator: torch.Generator | None = None,
         exploration_scale: float | None = None,
+        elitist: bool = False,
     ) -> None:
         n = collector.num_agents
         if ppo.num_agents != n:
@@ -171,6 +209,10 @@ class MetaController:
             raise ValueError(f"interval must be a positive int, got {interval!r}")
         if not 0 <= theta < 1:
             raise ValueError(f"theta must be in [0, 1), got {theta!r}")
+        if not isinstance(elitist, bool):
+            raise ValueError(f"elitist must be a bool, got {elitist!r}")
+        if elitist and ppo.critic_population is None:
+            raise ValueError("elitist: needs one critic per agent (a kept agent comes back with its critic)")
         self.z_actor = z_actor
         self.vae = vae
         self.collector = collector
@@ -185,8 +227,10 @@ class MetaController:
         self.eval_steps = None if eval_steps is None else check_positive_int("eval_steps", eval_steps)
         self.generator = generator if generator is not None else torch.Generator().manual_seed(0)
         self.exploration_scale = exploration_scale
+        self.elitist = elitist
         self.z = torch.zeros(n, z_actor.z_dim)
         self.events: list[SelectionEvent] = []
+        self.kept: list[KeptAgent] = []  #: the agents the last selection kept (elitist selection only)
 
     def sample_z(self, count: int) -> torch.Tensor:
         """``count`` codes ``z ~ N(0, I)`` from the controller's generator."""
@@ -238,16 +282,29 @@ class MetaController:
         else:
             returns = rollout_returns(rollout)[:, 0]
         embedding = self.embed(rollout)
-        result = select(returns, embedding, self.num_keep, self.theta)
-        kept = sorted(result.index.tolist())
-        mutated = [i for i in range(self.num_agents) if i not in set(kept)]
+        elites = self.kept if self.elitist else []
+        candidates_returns = torch.cat([returns, torch.tensor([e.ret for e in elites], dtype=returns.dtype)])
+        candidates_embedding = torch.cat([embedding, *(e.embedding[None].to(embedding) for e in elites)])
+        result = select(candidates_returns, candidates_embedding, self.num_keep, self.theta)
+        chosen = result.index.tolist()
+        kept = sorted(i for i in chosen if i < self.num_agents)
+        free = [i for i in range(self.num_agents) if i not in set(kept)]
+        back = [elites[i - self.num_agents] for i in chosen if i >= self.num_agents]
+        restored = dict(zip(free, back))  # earlier kept agents into the first free slots
+        mutated = free[len(back) :]
         routes = None if route_classes is None else torch.as_tensor(route_classes).tolist()
         if routes is None and self.route_class is not None:
             positions = rollout[:, 0].get((NEXT, POSITION))
             routes = self.route_class(positions).tolist()
+        for slot, elite in restored.items():
+            self.restore(slot, elite)
         new_z = self.sample_z(len(mutated))
         for agent, z in zip(mutated, new_z):
             self.assign(agent, z)
+        if self.elitist:
+            current = {i: (float(returns[i]), embedding[i], iteration, i) for i in kept}
+            current.update({s: (e.ret, e.embedding, e.iteration, e.slot) for s, e in restored.items()})
+            self.kept = [self._kept_agent(s, *current[s]) for s in sorted(current)]
         event = SelectionEvent(
             iteration=iteration,
             kept=kept,
@@ -257,9 +314,30 @@ class MetaController:
             route_classes=routes,
             log_det=float(result.log_det),
             new_z={agent: z.tolist() for agent, z in zip(mutated, new_z)},
+            restored={s: [e.iteration, e.slot] for s, e in restored.items()},
+            elite_returns=[e.ret for e in elites],
         )
         self.events.append(event)
         return event
+
+    def restore(self, slot: int, agent: KeptAgent) -> None:
+        """Put an earlier kept agent into ``slot``: its actor, critic and code, with fresh optimiser state."""
+        self.z[slot] = agent.z
+        self.collector.set_agent(slot, agent.actor)
+        self.ppo.reset_agent(slot, critic=agent.critic)
+
+    def _kept_agent(
+        self, slot: int, ret: float, embedding: torch.Tensor, iteration: int, origin: int
+    ) -> KeptAgent:
+        return KeptAgent(
+            actor=self.collector.get_agent(slot),
+            critic=self.ppo.critic_population.get_agent(slot),
+            z=self.z[slot].clone(),
+            ret=ret,
+            embedding=embedding.detach().clone(),
+            iteration=iteration,
+            slot=origin,
+        )
 
     def select(self, iteration: int, evaluation: Any) -> SelectionEvent:
         """:meth:`select_and_mutate` on an evaluation of the current agents (anything with ``rollout`` and
@@ -278,13 +356,12 @@ class MetaController:
             "z": self.z.clone(),
             "generator": self.generator.get_state(),
             "events": [e.to_dict() for e in self.events],
+            "kept": [dict(vars(k)) for k in self.kept],
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         """Restore what :meth:`state_dict` saved (the agents' weights are restored with the collector's policy)."""
         self.z.copy_(state["z"])
         self.generator.set_state(state["generator"])
-        self.events = [
-            SelectionEvent(**{**e, "new_z": {int(k): v for k, v in e["new_z"].items()}})
-            for e in state["events"]
-        ]
+        self.events = [SelectionEvent.from_dict(e) for e in state["events"]]
+        self.kept = [KeptAgent(**k) for k in state.get("kept", [])]

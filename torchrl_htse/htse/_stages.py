@@ -142,4 +142,5 @@ def make_meta_controller(
         eval_steps=cfg.task.max_steps,
         generator=torch.Generator().manual_seed(cfg.seed + 4),
         exploration_scale=cfg.exploration_scale,
+        elitist=cfg.elitist,
     )
