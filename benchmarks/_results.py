@@ -12,11 +12,12 @@ from __future__ import annotations
 import json
 import math
 import platform
-import subprocess
 from pathlib import Path
 from typing import Any
 
 import torch
+
+from torchrl_htse._provenance import source_commit
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results"
@@ -27,16 +28,7 @@ SETTINGS_SHOWN = 12
 
 def git_commit() -> str:
     """The commit the benchmark ran at (``<hash>-dirty`` with uncommitted changes), or ``"unknown"``."""
-    try:
-        commit = subprocess.run(
-            ["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True, check=True
-        ).stdout.strip()
-        dirty = subprocess.run(
-            ["git", "status", "--porcelain", "--untracked-files=no"], cwd=ROOT, capture_output=True, text=True
-        ).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
-    return f"{commit}-dirty" if dirty else commit
+    return source_commit(ROOT)
 
 
 def write_results(path: Path, benchmark: str, rows: Any, **settings: Any) -> Path:

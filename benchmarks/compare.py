@@ -570,13 +570,20 @@ def aggregate(
             **row,
             "runs": [str(results[row["method"]][s]["run"].relative_to(out_dir)) for s in row["seeds"]],
             "configs": {s: results[row["method"]][s]["config"] for s in row["seeds"]},
+            "commits": {s: results[row["method"]][s]["summary"].get("commit") for s in row["seeds"]},
         }
         for row in rows
     ]
+    # the code that made the runs, as their summary.json says (several where a comparison spans commits);
+    # runs from before summaries recorded it fall back to the checkout's commit now
+    commits = sorted(
+        {str(r["summary"].get("commit", "unknown")) for runs in results.values() for r in runs.values()}
+    )
     write_results(
         out_dir / "compare.json",
         "compare",
         json_rows,
+        commit=None if commits == ["unknown"] else ", ".join(commits),
         env=env,
         command=" ".join(["python benchmarks/compare.py", *(argv or [])]),
         interval="table: mean over seeds, 95% percentile bootstrap of the mean; curve: median over seeds",

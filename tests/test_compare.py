@@ -107,6 +107,8 @@ def test_compare_runs_every_method_and_aggregates(tmp_path):
 
     assert payload["benchmark"] == "compare" and payload["env"] == "point"
     assert payload["commit"] and payload["command"].startswith("python benchmarks/compare.py --seeds 2")
+    recorded = {json.loads((out / run / "summary.json").read_text())["commit"] for r in payload["results"] for run in r["runs"]}  # fmt: skip
+    assert recorded == {payload["commit"]} == {c for r in payload["results"] for c in r["commits"].values()}
     assert len(payload["tests"]) == 6 and all(row["configs"] for row in payload["results"])
     assert [row["method"] for row in payload["results"]] == ["HTSE", "DvD-PPO", "QD-PPO"]
     assert all(row["seeds"] == [0, 1] for row in payload["results"])

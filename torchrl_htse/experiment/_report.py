@@ -10,6 +10,7 @@ from typing import Any
 
 import torch
 
+from torchrl_htse._provenance import source_commit
 from torchrl_htse.plotting import (
     plot_best_trajectories,
     plot_population_snapshots,
@@ -207,6 +208,7 @@ class PopulationReport:
             "wall_time_s": time.perf_counter() - self.started,
             "seconds": self.run.timings(),
             "run_dir": str(self.run.path),
+            "commit": source_commit(),  # the code that finished the run (a resumed run may have started earlier)
             **extra,
         }
         self.run.write_json("summary.json", summary)
