@@ -71,7 +71,7 @@ def test_bootstrap_interval_holds_the_mean_and_shrinks_with_less_spread():
 
 
 def test_compare_runs_every_method_and_aggregates(tmp_path):
-    out = tmp_path / "compare"
+    out = tmp_path / "compare_point"
     result = run_compare("--seeds", "2", "--jobs", "2", "--out-dir", str(out), *TINY)
     assert result.returncode == 0, result.stdout[-2000:] + result.stderr[-3000:]
     assert "up to 2 runs at a time" in (out / "table.md").read_text()
@@ -112,6 +112,21 @@ def test_compare_runs_every_method_and_aggregates(tmp_path):
     assert len(payload["tests"]) == 6 and all(row["configs"] for row in payload["results"])
     assert [row["method"] for row in payload["results"]] == ["HTSE", "DvD-PPO", "QD-PPO"]
     assert all(row["seeds"] == [0, 1] for row in payload["results"])
+
+    # the results page: the table, what is significant in words, the figures; a task not compared says so
+    from results_page import write_results_page
+
+    page = write_results_page(tmp_path, ("point", "maze")).read_text()
+    assert f"Runs at commit `{payload['commit']}`" in page and (out / "table.md").read_text().strip() in page
+    assert (
+        page.count("- against DvD-PPO (2 and 2 seeds): ")
+        == page.count("- against QD-PPO (2 and 2 seeds): ")
+        == 1
+    )
+    assert (
+        "(compare_point/median_agent_curve.png)" in page and "(compare_point/best5_trajectories.png)" in page
+    )
+    assert "## MAZE\n\nNo comparison at today's code yet" in page
 
     # finished runs are skipped, not run again; a budget that differs from theirs is refused
     again = run_compare("--seeds", "2", "--out-dir", str(out), *TINY)
