@@ -219,7 +219,8 @@ def test_elitist_selection_brings_back_the_kept_agents_that_training_made_worse(
     second = controller.select_and_mutate(iteration=6, rollout=rollout)
 
     assert second.kept == [] and len(second.restored) == 2 and len(second.mutated) == N - 2
-    assert sorted(second.restored) == [0, 1]  # the first free slots
+    # each back in its own slot: the one whose evaluation start it was measured on
+    assert all(origin == slot for slot, (_, origin) in second.restored.items())
     assert sorted(origin for _, origin in second.restored.values()) == first.kept
     assert sorted(second.elite_returns) == sorted(first.returns[i] for i in first.kept)
     for slot, (iteration, origin) in second.restored.items():

@@ -88,6 +88,35 @@ def trajectory_embedding(vae: TrajectoryVAE, states: torch.Tensor, window: int) 
     return torch.nn.functional.normalize(z.reshape(n, -1), dim=-1)
 
 
+def restoration_slots(free: list[int], origins: list[int]) -> list[int]:
+    """The slots that earlier agents come back into: their own where it is free, else the first free ones.
+
+    An agent's own slot has the evaluation start it was measured on (each slot of the evaluation
+    environment has its own start, the same at every selection), so there it does again what won it the
+    selection.
+
+    Args:
+        free: the slots not kept by this selection, ascending.
+        origins: the slot each returning agent was in when it was kept, one per agent (may repeat).
+
+    Returns:
+        One slot per returning agent, in the order of ``origins``, all distinct and in ``free``.
+
+    Examples:
+        >>> restoration_slots([1, 2, 4], origins=[4, 0])  # 4 is free; 0 is kept, so the first free slot
+        [4, 1]
+        >>> restoration_slots([1, 2, 4], origins=[2, 2])  # two from the same slot
+        [2, 1]
+    """
+    if len(origins) > len(free):
+        raise ValueError(f"origins: {len(origins)} agents come back, but only {len(free)} slots are free")
+    slots: list[int | None] = [
+        o if o in free and o not in origins[:k] else None for k, o in enumerate(origins)
+    ]
+    spare = iter(s for s in free if s not in slots)
+    return [s if s is not None else next(spare) for s in slots]
+
+
 @dataclass
 class SelectionEvent:
     """One selection-and-mutation step, as recorded in the run directory."""
@@ -159,7 +188,8 @@ class MetaController:
     the K agents kept by the previous selection, as they were then (weights, critic, code, and the return
     and embedding measured then, on the same evaluation starts), are candidates next to the current N,
     so the DPP picks K of N + K. A kept agent that training has since moved off a good route comes back
-    in a slot that would otherwise be mutated. Off by default (the paper selects among the current agents).
+    in a slot that would otherwise be mutated: its own where free, so it is evaluated from the start it
+    was measured on (:func:`restoration_slots`). Off by default (the paper selects among the current agents).
 
     Args:
         z_actor: the trained z-aligned policy pi_psi(s, z).
@@ -290,8 +320,8 @@ class MetaController:
         kept = sorted(i for i in chosen if i < self.num_agents)
         free = [i for i in range(self.num_agents) if i not in set(kept)]
         back = [elites[i - self.num_agents] for i in chosen if i >= self.num_agents]
-        restored = dict(zip(free, back))  # earlier kept agents into the first free slots
-        mutated = free[len(back) :]
+        restored = dict(zip(restoration_slots(free, [e.slot for e in back]), back))
+        mutated = [i for i in free if i not in restored]
         routes = None if route_classes is None else torch.as_tensor(route_classes).tolist()
         if routes is None and self.route_class is not None:
             positions = rollout[:, 0].get((NEXT, POSITION))
