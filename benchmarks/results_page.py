@@ -24,6 +24,13 @@ METRIC_NAMES = {
     "routes_successful": "route classes among successful agents",
     "qd_score": "QD-score",
 }
+README_MARKERS = ("<!-- results:start -->", "<!-- results:end -->")
+#: the front page's columns: (compare.json key, heading, digits)
+FRONT_COLUMNS = (
+    ("success_rate", "agents at the goal", 2),
+    ("routes_successful", "route classes among them", 1),
+    ("qd_score", "QD-score", 0),
+)
 FIGURES = (
     ("median_agent_curve.png", "median-agent return over training, median over seeds and its 95% interval"),
     ("best5_trajectories.png", "the best five agents of one seed, each method side by side"),
@@ -96,6 +103,53 @@ def task_section(folder: Path, task: str, *, relative_to: Path) -> str:
     return "\n".join(lines)
 
 
+def _cell(cell: dict[str, float] | None, digits: int) -> str:
+    if not cell:
+        return "n/a"
+    return f"{cell['mean']:.{digits}f} [{cell['low']:.{digits}f}, {cell['high']:.{digits}f}]"
+
+
+def front_page_table(record: dict[str, Any], task: str) -> str:
+    """The README's table: per method, success, successful route classes and QD-score (mean [95% interval]),
+    each baseline's cell with the p-value of its difference from HTSE.
+
+    Examples:
+        >>> row = lambda m, s: {"method": m, "seeds": [0, 1], "success_rate": {"mean": s, "low": s - .1, "high": s + .1},
+        ...                     "routes_successful": None, "qd_score": None}
+        >>> record = {"commit": "abc1234", "results": [row("HTSE", 0.6), row("QD-PPO", 0.2)],
+        ...           "tests": [{"metric": "success_rate", "baseline": "QD-PPO", "p_value": 0.03, "significant": True}]}
+        >>> print(front_page_table(record, "point").splitlines()[3])
+        | QD-PPO | 2 | 0.20 [0.10, 0.30] (p = 0.030) | n/a | n/a |
+    """
+    tests = {(t["baseline"], t["metric"]): t for t in record.get("tests") or []}
+    lines = [
+        f"| {task.upper()}, method | seeds | " + " | ".join(h for _, h, _ in FRONT_COLUMNS) + " |",
+        "|---" * (2 + len(FRONT_COLUMNS)) + "|",
+    ]
+    for row in record["results"]:
+        cells = []
+        for key, _, digits in FRONT_COLUMNS:
+            cell = _cell(row.get(key), digits)
+            test = tests.get((row["method"], key))
+            if test is not None and cell != "n/a":
+                cell += f" (p = {test['p_value']:.3f})"
+            cells.append(cell)
+        lines.append(f"| {row['method']} | {len(row['seeds'])} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def update_readme(readme: Path, block: str) -> bool:
+    """Put ``block`` between the README's results markers; False (and nothing written) without the markers."""
+    text = readme.read_text()
+    start, end = README_MARKERS
+    if start not in text or end not in text:
+        return False
+    head, rest = text.split(start, 1)
+    _, tail = rest.split(end, 1)
+    readme.write_text(f"{head}{start}\n{block}{end}{tail}")
+    return True
+
+
 def write_results_page(results: Path, tasks: tuple[str, ...] = TASKS) -> Path:
     """Write ``results/README.md`` from ``results/compare_<task>/`` for each task; returns its path."""
     sections = [task_section(results / f"compare_{task}", task, relative_to=results) for task in tasks]
@@ -117,10 +171,22 @@ def main(argv: list[str] | None = None) -> None:
         "--results", type=Path, default=ROOT / "benchmarks" / "results", help="results folder"
     )
     parser.add_argument("--tasks", nargs="+", default=list(TASKS), help="tasks, in page order")
+    parser.add_argument("--readme", type=Path, default=ROOT / "README.md", help="front page to update")
     args = parser.parse_args(argv)
     if not args.results.is_dir():
         raise SystemExit(f"--results: {args.results} is not a folder")
     print(f"wrote {write_results_page(args.results, tuple(args.tasks))}")
+    first = args.results / f"compare_{args.tasks[0]}" / "compare.json"
+    if first.exists():
+        record = json.loads(first.read_text())
+        block = (
+            front_page_table(record, args.tasks[0])
+            + f"\nFinal evaluation of each run, mean [95% bootstrap interval] over seeds; p: permutation test of "
+            f"the difference from HTSE. Runs at commit `{record.get('commit', 'unknown')}`; every task, the "
+            "figures and what is significant: [benchmarks/results/](benchmarks/results/README.md).\n"
+        )
+        if update_readme(args.readme, block):
+            print(f"updated the results table of {args.readme}")
 
 
 if __name__ == "__main__":

@@ -114,6 +114,7 @@ def test_compare_runs_every_method_and_aggregates(tmp_path):
     assert all(row["seeds"] == [0, 1] for row in payload["results"])
 
     # the results page: the table, what is significant in words, the figures; a task not compared says so
+    import results_page
     from results_page import write_results_page
 
     page = write_results_page(tmp_path, ("point", "maze")).read_text()
@@ -127,6 +128,21 @@ def test_compare_runs_every_method_and_aggregates(tmp_path):
         "(compare_point/median_agent_curve.png)" in page and "(compare_point/best5_trajectories.png)" in page
     )
     assert "## MAZE\n\nNo comparison at today's code yet" in page
+    readme = tmp_path / "repository" / "README.md"
+    readme.parent.mkdir()
+    readme.write_text("# front\n<!-- results:start -->\nold\n<!-- results:end -->\nafter\n")
+    results_page.main(["--results", str(tmp_path), "--tasks", "point", "maze", "--readme", str(readme)])
+    front = readme.read_text()
+    assert (
+        "old" not in front
+        and front.startswith("# front\n")
+        and front.endswith("<!-- results:end -->\nafter\n")
+    )
+    assert [line.split(" | ")[0] for line in front.splitlines() if line.startswith("| ")][1:] == [
+        "| HTSE",
+        "| DvD-PPO",
+        "| QD-PPO",
+    ] and f"commit `{payload['commit']}`" in front
 
     # finished runs are skipped, not run again; a budget that differs from theirs is refused
     again = run_compare("--seeds", "2", "--out-dir", str(out), *TINY)
