@@ -149,6 +149,11 @@ def test_bad_arguments():
         MetaController(
             controller.z_actor, controller.vae, controller.collector, controller.ppo, num_keep=1, interval=0
         )
+    with pytest.raises(ValueError, match="elitist must be a bool"):
+        MetaController(
+            controller.z_actor, controller.vae, controller.collector, controller.ppo, num_keep=1, interval=1,
+            elitist=1,
+        )  # fmt: skip
     controller.collector.shutdown()
 
 
@@ -250,9 +255,4 @@ def test_plain_selection_keeps_no_earlier_agents():
     event = controller.select_and_mutate(iteration=6)
     assert controller.kept == [] and event.restored == {} and event.elite_returns == []
     assert len(event.kept) == 2 and len(event.mutated) == N - 2
-    with pytest.raises(ValueError, match="elitist"):
-        MetaController(
-            controller.z_actor, controller.vae, controller.collector, controller.ppo, num_keep=2, interval=3,
-            elitist=1,
-        )  # fmt: skip
     controller.collector.shutdown()
