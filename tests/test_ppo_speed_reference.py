@@ -81,12 +81,15 @@ def test_reference_gae_and_gradients_equal_clip_ppo_loss(batch):
         torch.testing.assert_close(ours, theirs, rtol=1e-4, atol=1e-6)
 
 
-@pytest.mark.parametrize("z_actor", [False, True], ids=["mlp", "fixed-z"])
-def test_fused_losses_equal_clip_ppo_loss(batch, z_actor):
-    nets = None
+@pytest.mark.parametrize(
+    ("z_actor", "max_scale"), [(False, None), (True, None), (False, 0.5), (True, 0.5)],
+    ids=["mlp", "fixed-z", "mlp-capped", "fixed-z-capped"],
+)  # fmt: skip
+def test_fused_losses_equal_clip_ppo_loss(batch, z_actor, max_scale):
+    nets = make_policy_nets(PopulationConfig(num_agents=N, max_action_scale=max_scale))
     if z_actor:  # HTSE's agents: clones of the z-aligned policy, each with its own z buffer
         torch.manual_seed(3)
-        z = ZConditionedActor(6, 2)
+        z = ZConditionedActor(6, 2, max_scale=max_scale)
         nets = [z.clone_with_fixed_z(torch.randn(8)).module[0] for _ in range(N)]
     ppo = make_ppo(seed=2, nets=nets)
     assert ppo._fused is not None

@@ -89,6 +89,9 @@ class PopulationConfig:
     """discount (paper: 0.99)"""
     gae_lambda: float = PPO_DEFAULTS.lmbda
     """GAE lambda: how far advantages lean on sampled returns (1) rather than the critic (0)"""
+    max_action_scale: float | None = None
+    """ceiling on the policies' action-noise scale (pre-tanh standard deviation), every method alike; None:
+    no ceiling. PPO grows the scale of agents stuck at a wall, until their samples leave their own route"""
     ppo_epochs: int = PPO_DEFAULTS.num_epochs
     """PPO epochs per iteration"""
     collector_workers: int = 1
@@ -128,6 +131,8 @@ class PopulationConfig:
         if self.num_agents < 2:
             raise ValueError(f"num_agents must be >= 2 for a population, got {self.num_agents}")
         require_positive(self, "lr")
+        if self.max_action_scale is not None:
+            require_positive(self, "max_action_scale")
         if not 0 <= self.gamma <= 1:
             raise ValueError(f"gamma must be in [0, 1], got {self.gamma!r}")
         if not 0 <= self.gae_lambda <= 1:

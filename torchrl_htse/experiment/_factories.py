@@ -7,13 +7,13 @@ from dataclasses import dataclass
 from functools import partial
 
 import torch
-from tensordict.nn import NormalParamExtractor, TensorDictModule, TensorDictModuleBase
+from tensordict.nn import TensorDictModule, TensorDictModuleBase
 from torch import nn
 from torchrl.envs import EnvBase, RewardSum
 from torchrl.modules import MLP, ValueOperator
 
 from torchrl_htse.collectors import PopulationCollector
-from torchrl_htse.modules import PopulationModule, make_population_actor
+from torchrl_htse.modules import PopulationModule, make_population_actor, normal_param_extractor
 from torchrl_htse.population import PopulationPPO
 from torchrl_htse.tasks import Task
 
@@ -111,7 +111,7 @@ def make_policy_nets(
                     num_cells=list(num_cells),
                     activation_class=activation_class,
                 ),
-                NormalParamExtractor(),
+                normal_param_extractor(cfg.max_action_scale),
             ),
             in_keys=["observation"],
             out_keys=["loc", "scale"],

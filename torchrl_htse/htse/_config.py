@@ -83,6 +83,11 @@ class HTSEConfig(PopulationConfig):
         require_positive(self, "alpha", "temperature", "embedding_lr")
         if self.exploration_scale is not None:
             require_positive(self, "exploration_scale")
+            if self.max_action_scale is not None and not self.exploration_scale < self.max_action_scale:
+                raise ValueError(
+                    f"exploration_scale must be < max_action_scale = {self.max_action_scale} (new agents start "
+                    f"at it, below the ceiling), got {self.exploration_scale!r}"
+                )
         max_steps = self.task.max_steps
         if self.window >= max_steps:
             raise ValueError(

@@ -57,7 +57,9 @@ def fit_embedding_model(
     observation_dim = sample["observation"].shape[-1]
     action_dim = sample["action"].shape[-1]
     vae = TrajectoryVAE.from_dims(observation_dim, z_dim=cfg.z_dim, hidden_size=cfg.embedding_hidden)
-    z_actor = ZConditionedActor(observation_dim, action_dim, z_dim=cfg.z_dim, return_log_prob=True)
+    z_actor = ZConditionedActor(
+        observation_dim, action_dim, z_dim=cfg.z_dim, return_log_prob=True, max_scale=cfg.max_action_scale
+    )
     loss = TrajectoryEmbeddingLoss(vae, z_actor, contrastive_coef=cfg.alpha, temperature=cfg.temperature)
     optimizer = torch.optim.Adam(loss.parameters(), lr=cfg.embedding_lr)
     bar = run.progress(0, cfg.embedding_steps, "2/3 embedding model")

@@ -6,7 +6,7 @@ import copy
 from collections.abc import Sequence
 
 import torch
-from tensordict.nn import NormalParamExtractor, TensorDictModule
+from tensordict.nn import TensorDictModule
 from tensordict.utils import NestedKey
 from torch import nn
 from torchrl.data import Bounded
@@ -14,6 +14,7 @@ from torchrl.modules import MLP, ProbabilisticActor, TanhNormal
 
 from torchrl_htse._keys import ACTION, OBSERVATION, Z
 from torchrl_htse.modules._replay_scored_actor import ReplayScoredActor, tanh_normal_kwargs
+from torchrl_htse.modules._scale import normal_param_extractor
 from torchrl_htse.modules._validation import check_positive_int
 
 __all__ = ["ZConditionedActor"]
@@ -29,6 +30,7 @@ class _ZConditionedNet(nn.Module):
         action_dim: int,
         num_cells: Sequence[int],
         activation_class: type[nn.Module],
+        max_scale: float | None = None,
     ) -> None:
         super().__init__()
         self.mlp = MLP(
@@ -37,7 +39,7 @@ class _ZConditionedNet(nn.Module):
             num_cells=list(num_cells),
             activation_class=activation_class,
         )
-        self.extractor = NormalParamExtractor()
+        self.extractor = normal_param_extractor(max_scale)
         self.observation_dim, self.z_dim = observation_dim, z_dim
 
     def forward(self, observation: torch.Tensor, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -57,12 +59,15 @@ def _set_constant_scale(net: _ZConditionedNet, action_dim: int, scale: float) ->
     """Make ``net``'s scale output the constant ``scale``: zero the scale rows of the last layer, set their bias."""
     if not scale > 0:
         raise ValueError(f"exploration_scale must be > 0, got {scale!r}")
+    max_scale = getattr(net.extractor, "max_scale", None)
+    if max_scale is not None and not scale < max_scale:
+        raise ValueError(f"exploration_scale must be < the policy's max_scale = {max_scale}, got {scale!r}")
     last = [m for m in net.mlp.modules() if isinstance(m, nn.Linear)][-1]
-    low, high = torch.tensor(-20.0), torch.tensor(20.0)
-    mapping = net.extractor.scale_mapping
-    for _ in range(60):  # bisection on the extractor's increasing scale mapping
+    low, high = torch.tensor([-20.0]), torch.tensor([20.0])
+    for _ in range(60):  # bisection on the extractor's increasing map from raw output to scale
         mid = (low + high) / 2
-        low, high = (mid, high) if mapping(mid) < scale else (low, mid)
+        _, mapped = net.extractor(torch.cat([torch.zeros_like(mid), mid]))
+        low, high = (mid, high) if mapped < scale else (low, mid)
     with torch.no_grad():
         last.weight[action_dim:] = 0.0
         last.bias[action_dim:] = (low + high) / 2
@@ -109,6 +114,8 @@ class ZConditionedActor(ProbabilisticActor):
         loc_key: where the distribution's ``loc`` is written.
         scale_key: where the distribution's ``scale`` is written.
         return_log_prob: also write the action's log-probability (``action_log_prob``), as PPO needs.
+        max_scale: ceiling on the action-noise scale (:class:`~torchrl_htse.modules.CappedNormalParamExtractor`),
+            kept by every clone; ``None``: none.
 
     Examples:
         >>> import torch
@@ -143,6 +150,7 @@ class ZConditionedActor(ProbabilisticActor):
         loc_key: NestedKey = "loc",
         scale_key: NestedKey = "scale",
         return_log_prob: bool = False,
+        max_scale: float | None = None,
     ) -> None:
         check_positive_int("observation_dim", observation_dim)
         check_positive_int("action_dim", action_dim)
@@ -151,7 +159,7 @@ class ZConditionedActor(ProbabilisticActor):
             raise ValueError(f"num_cells must be a sequence of positive ints, got {num_cells!r}")
         if not float(low) < float(high):
             raise ValueError(f"low must be < high, got low={low!r}, high={high!r}")
-        net = _ZConditionedNet(observation_dim, z_dim, action_dim, num_cells, activation_class)
+        net = _ZConditionedNet(observation_dim, z_dim, action_dim, num_cells, activation_class, max_scale)
         module = TensorDictModule(net, in_keys=[observation_key, z_key], out_keys=[loc_key, scale_key])
         super().__init__(
             module,
