@@ -127,13 +127,17 @@ MAZE = navigation_task(
     maze_route_class,
     MAZE_ROUTES,
     defaults={
+        # every method: PPO grew stuck agents' action scale to 15-30, so that even the agents at the goal
+        # reached it in none of their sampled rollouts and training lost the route (benchmarks/action_noise.py)
+        "population": {"max_action_scale": 1.5},
         "htse": {
             **POINT_HTSE_DEFAULTS,
             "selection_interval": 100,  # paper: M = 100 on MAZE
             "iterations": 1200,
             "gae_lambda": 0.95,  # with 1.0 an agent was at the goal in 3 of 48 evaluations (seed 0), 13 at 0.95
             "final_iterations": 0,  # the setting MAZE's results were measured with
-        }
+            "elitist": True,  # a found route that training loses comes back at the next selection
+        },
     },
     description="a point mass passes three walls, each with several gaps, to a goal (400 steps)",
 )

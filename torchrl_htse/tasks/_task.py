@@ -222,8 +222,10 @@ class Task:
 
         Examples:
             >>> from torchrl_htse.tasks import get_task
-            >>> get_task("point").defaults_for("htse")["gae_lambda"], get_task("maze").defaults_for("qd")
-            (1.0, {})
+            >>> get_task("point").defaults_for("htse")["gae_lambda"]
+            1.0
+            >>> get_task("maze").defaults_for("qd")  # MAZE's "population" entry: every method's
+            {'max_action_scale': 1.5}
             >>> get_task("point").defaults_for("dvd")  # picked by DvD-PPO's own tuning sweep
             {'gae_lambda': 1.0}
         """
