@@ -157,7 +157,7 @@ def write_results_page(results: Path, tasks: tuple[str, ...] = TASKS) -> Path:
     page.write_text(
         "# Results: HTSE against DvD-PPO and QD-PPO\n\n"
         "Written by `python benchmarks/results_page.py` from the comparisons below (each made by "
-        "`benchmarks/compare.py`: the same population budget for every method, five seeds, the final "
+        "`benchmarks/compare.py`: the same population budget for every method, seeds 0-4 when complete, the final "
         "evaluation of each run; mean and 95% bootstrap interval over seeds). How the settings were "
         "chosen (the GAE-lambda sweeps on tuning seeds) and what was tried on MAZE: "
         "[docs/results.md](../../docs/results.md).\n\n" + "\n".join(sections)
