@@ -24,7 +24,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _results import RESULTS, ROOT, write_results
 
-from torchrl_htse.modules._replay_scored_actor import LOC_BOUND
+from torchrl_htse.modules import LOC_BOUND, capped_scale
 from torchrl_htse.zoo import export_run, load_population
 
 CEILINGS = (0.3, 1.0, 1.5, 3.0, None)
@@ -44,7 +44,7 @@ class _CeiledSampler(TensorDictModuleBase):
         tensordict = self.actor(tensordict)
         loc, scale = tensordict["loc"], tensordict["scale"]
         if self.ceiling is not None:
-            scale = self.ceiling * torch.tanh(scale / self.ceiling)
+            scale = capped_scale(scale, self.ceiling)
         location = LOC_BOUND * torch.tanh(loc / LOC_BOUND)  # tanh_loc, as the recipes' TanhNormal
         noise = torch.randn(loc.shape, generator=self.generator)
         tensordict["action"] = (location + noise * scale).tanh()

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 from torchrl_htse.modules._population import PopulationModule, find_population_module, make_population_actor
 from torchrl_htse.modules._replay_scored_actor import LOC_BOUND, ReplayScoredActor, tanh_normal_kwargs
-from torchrl_htse.modules._scale import CappedNormalParamExtractor, normal_param_extractor
+from torchrl_htse.modules._scale import CappedNormalParamExtractor, capped_scale, normal_param_extractor
 from torchrl_htse.modules._trajectory_vae import TrajectoryDecoder, TrajectoryEncoder, TrajectoryVAE
 from torchrl_htse.modules._z_actor import ZConditionedActor
 
@@ -31,6 +31,7 @@ __all__ = [
     "TrajectoryEncoder",
     "TrajectoryVAE",
     "ZConditionedActor",
+    "capped_scale",
     "find_population_module",
     "make_population_actor",
     "normal_param_extractor",

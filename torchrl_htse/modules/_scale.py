@@ -5,7 +5,17 @@ from __future__ import annotations
 import torch
 from tensordict.nn import NormalParamExtractor
 
-__all__ = ["CappedNormalParamExtractor", "normal_param_extractor"]
+__all__ = ["CappedNormalParamExtractor", "capped_scale", "normal_param_extractor"]
+
+
+def capped_scale(scale: torch.Tensor, max_scale: float) -> torch.Tensor:
+    """``max_scale * tanh(scale / max_scale)``: about ``scale`` well below the ceiling, never above it.
+
+    Examples:
+        >>> [round(v, 2) for v in capped_scale(torch.tensor([0.1, 1.0, 10.0]), 1.5).tolist()]
+        [0.1, 0.87, 1.5]
+    """
+    return max_scale * torch.tanh(scale / max_scale)
 
 
 class CappedNormalParamExtractor(NormalParamExtractor):
@@ -42,7 +52,7 @@ class CappedNormalParamExtractor(NormalParamExtractor):
 
     def forward(self, *tensors: torch.Tensor) -> tuple[torch.Tensor, ...]:
         loc, scale, *others = super().forward(*tensors)
-        return (loc, self.max_scale * torch.tanh(scale / self.max_scale), *others)
+        return (loc, capped_scale(scale, self.max_scale), *others)
 
     def extra_repr(self) -> str:
         return f"max_scale={self.max_scale}"
