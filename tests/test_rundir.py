@@ -54,6 +54,15 @@ def test_checkpoint_round_trip_is_atomic(tmp_path):
     )
 
 
+def test_a_checkpoint_in_a_subfolder_can_be_written_again(tmp_path):
+    # a resumed run writes the kept agents of an evaluation it had already reached once
+    run = RunDirectory(tmp_path, "r")
+    run.save_checkpoint({"iteration": 25}, "agents/000025.pt")
+    run.save_checkpoint({"iteration": 25, "again": True}, "agents/000025.pt")
+    assert run.load_checkpoint("agents/000025.pt")["again"]
+    assert run.load_checkpoint("agents/000025.pt.prev") == {"iteration": 25}
+
+
 def test_atomic_write_keeps_old_file_when_writing_fails(tmp_path, monkeypatch):
     path = atomic_write_bytes(tmp_path / "f.bin", b"old")
 

@@ -139,7 +139,7 @@ class RunDirectory:
         data = buffer.getvalue()
         path = self.checkpoints / name
         if path.exists() and _digest_file(path) == _read_digest(path):
-            previous = path.with_name(f"{name}.prev")
+            previous = path.with_name(f"{path.name}.prev")
             os.replace(_hash_path(path), _hash_path(previous))
             os.replace(path, previous)
         atomic_write_bytes(path, data)
