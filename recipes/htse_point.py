@@ -80,10 +80,12 @@ def main(cfg: HTSEConfig) -> dict:
                     "train/lr": population.ppo.lr,
                 },
             )
-            if cfg.selects_after(iteration):
+            if cfg.selects_after(iteration) or cfg.recalls_after(iteration):
                 with run.timed("selection"):
                     before = report.snapshot(iteration, population.collector)
-                    event = controller.select(iteration, before)
+                    # the last one of an elitist run (--final-recall) brings kept agents back, mutating none
+                    select = controller.recall if cfg.recalls_after(iteration) else controller.select
+                    event = select(iteration, before)
                     report.record_selection(event, controller.events, before)
             report.evaluate(iteration, population.collector)
             run.checkpoint(iteration, population=population, controller=controller, report=report)

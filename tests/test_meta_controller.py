@@ -248,6 +248,38 @@ def test_elitist_selection_brings_back_the_kept_agents_that_training_made_worse(
     other.collector.shutdown()
 
 
+def test_recall_brings_back_kept_agents_and_mutates_no_one():
+    controller = build(num_keep=2, theta=0.9, elitist=True)
+    controller.initialize()
+    first = controller.select_and_mutate(iteration=3)
+    population = controller.collector.population
+    kept_then = {i: population.get_agent(i) for i in first.kept}
+    for i in range(N):  # "training" moves every agent
+        population.set_agent(i, population.get_agent(i).apply(lambda p: p + 0.5 * torch.randn_like(p)))
+    controller.collector.update_policy_weights_()
+    before = {i: population.get_agent(i) for i in range(N)}
+    codes = controller.z.clone()
+    rollout, _ = controller.evaluate()
+    rollout["next", "reward"] = rollout["next", "reward"] - 100.0  # each far worse than when it was kept
+
+    class _Evaluation:
+        route_classes = None
+
+    _Evaluation.rollout = rollout
+    event = controller.recall(6, _Evaluation())
+
+    assert event.mutated == [] and event.new_z == {} and event.kept == []
+    assert sorted(origin for _, origin in event.restored.values()) == first.kept
+    for slot in range(N):  # the recalled agents as they were kept, every other slot as training left it
+        expected = kept_then[event.restored[slot][1]] if slot in event.restored else before[slot]
+        torch.testing.assert_close(population.get_agent(slot), expected)
+        if slot not in event.restored:
+            torch.testing.assert_close(controller.z[slot], codes[slot])
+    with pytest.raises(ValueError, match="recall: needs elitist=True"):
+        build().recall(6, _Evaluation())
+    controller.collector.shutdown()
+
+
 def test_plain_selection_keeps_no_earlier_agents():
     controller = build(num_keep=2)
     controller.initialize()

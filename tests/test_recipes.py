@@ -249,6 +249,27 @@ def test_htse_elitist_selection_carries_its_kept_agents_across_a_resume(tmp_path
     assert "select/restored" in header
 
 
+def test_htse_final_recall_ends_the_run_with_a_selection_that_mutates_no_one(tmp_path):
+    args = [*TINY_HTSE, "--elitist", "--final-recall", "--final-iterations", "0", "--runs", str(tmp_path)]
+    result = run_recipe("htse_point.py", *args, "--iterations", "5")
+    assert result.returncode == 0, result.stderr[-3000:]
+    (run,) = tmp_path.iterdir()
+    selections = json.loads((run / "selections.json").read_text())
+    assert [s["iteration"] for s in selections] == [2, 4, 5]
+    assert [len(s["mutated"]) for s in selections] == [2, 2, 0]
+    assert len(selections[-1]["kept"]) + len(selections[-1]["restored"]) == 2
+    rows = list(csv.DictReader((run / "eval.csv").open()))
+    last = rows[-1]
+    assert last["iteration"] == "5" and last["post/median_return"] != "nan"
+    # the trained population in eval/, the one after the recall in post/ and in the summary
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["final"]["median_return"] == pytest.approx(float(last["post/median_return"]))
+    trained = [float(last[f"eval/return_agent{i}"]) for i in range(4)]
+    recalled = {int(slot) for slot in selections[-1]["restored"]}
+    for slot in set(range(4)) - recalled:
+        assert summary["final_returns"][slot] == pytest.approx(trained[slot])
+
+
 def test_htse_recipe_refuses_bad_config(tmp_path):
     result = run_recipe("htse_point.py", "--theta", "1.5", "--runs", str(tmp_path))
     assert result.returncode != 0 and "theta" in result.stderr

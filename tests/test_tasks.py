@@ -74,6 +74,7 @@ def test_the_point_default_is_the_one_the_recipe_had():
         0.95,
         0,
     )
+    assert maze.elitist and maze.final_recall
     intersection = HTSEConfig.for_task("intersection")
     assert (intersection.window, intersection.exploration_scale, intersection.steps_per_iteration) == (
         30,

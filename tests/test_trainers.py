@@ -37,6 +37,7 @@ from torchrl_htse.tasks import POINT
         ("final_iterations", -1),
         ("final_iterations", 300),
         ("final_iterations", 2.5),
+        ("final_recall", True),  # without elitist selection there is nothing to recall
         ("lr", float("inf")),
         ("exploration_scale", 0.0),
         ("window", 200),  # POINT's episodes are 200 steps

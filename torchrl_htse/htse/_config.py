@@ -52,6 +52,11 @@ class HTSEConfig(PopulationConfig):
     elitist: bool = False
     """plus selection: the K agents the previous selection kept compete again as they were then, so a
     route that training lost since can come back (off: the paper's selection among the current agents)"""
+    final_recall: bool = False
+    """elitist only: after the last iteration, the agents the last selection kept compete with the final
+    population once more, and those the DPP picks come back in place of current agents it did not pick;
+    nothing is mutated (``MetaController.recall``). The summary and zoo are of that population; the
+    trained population's numbers are the last ``eval/`` row, the recalled one's its ``post/`` columns"""
     exploration_scale: float | None = 1.0
     """initial action-noise scale (pre-tanh) of every new agent: behaviour cloning fits the mean only;
     1.0 is the data policy's initial scale; None keeps the cloned head's"""
@@ -81,6 +86,10 @@ class HTSEConfig(PopulationConfig):
         if not 0 <= self.theta < 1:
             raise ValueError(f"theta must be in [0, 1), got {self.theta!r}")
         require_positive(self, "alpha", "temperature", "embedding_lr")
+        if self.final_recall and not self.elitist:
+            raise ValueError(
+                "final_recall needs elitist = True (it recalls the agents the last selection kept), got elitist = False"
+            )
         if self.exploration_scale is not None:
             require_positive(self, "exploration_scale")
             if self.max_action_scale is not None and not self.exploration_scale < self.max_action_scale:
@@ -110,3 +119,13 @@ class HTSEConfig(PopulationConfig):
         """
         final = self.selection_interval if self.final_iterations is None else self.final_iterations
         return iteration % self.selection_interval == 0 and iteration + final < self.iterations
+
+    def recalls_after(self, iteration: int) -> bool:
+        """Whether :meth:`MetaController.recall` follows ``iteration``: after the last one, with ``final_recall``.
+
+        Examples:
+            >>> cfg = HTSEConfig(iterations=300, elitist=True, final_recall=True)
+            >>> [i for i in range(1, 301) if cfg.recalls_after(i)]
+            [300]
+        """
+        return self.final_recall and iteration == self.iterations

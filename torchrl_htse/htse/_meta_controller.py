@@ -182,7 +182,8 @@ class MetaController:
       ``z``, actor re-initialised from the z-aligned policy, critic and optimiser state reset.
     * :meth:`select`: the same from an evaluation the caller made (the
       :class:`~torchrl_htse.experiment.Selector` protocol, shared with QD-PPO's Pareto selection);
-    * :meth:`step`: call once per training iteration; selects every ``interval`` iterations.
+    * :meth:`step`: call once per training iteration; selects every ``interval`` iterations;
+    * :meth:`recall` (elitist only): a last selection with no mutation, bringing back earlier kept agents.
 
     With ``elitist=True`` the selection is a "plus" selection, (mu + lambda) in evolution-strategy terms:
     the K agents kept by the previous selection, as they were then (weights, critic, code, and the return
@@ -297,6 +298,8 @@ class MetaController:
         iteration: int,
         rollout: TensorDictBase | None = None,
         route_classes: torch.Tensor | None = None,
+        *,
+        mutate: bool = True,
     ) -> SelectionEvent:
         """One selection (Eq. (6)-(9)) and mutation of the ``N - K`` agents not chosen.
 
@@ -306,6 +309,10 @@ class MetaController:
                 (:meth:`PopulationCollector.evaluate`); made here when omitted.
             route_classes: the agents' route classes in that rollout, recorded in the event; by default
                 computed with ``route_class`` from the positions (if the controller has one).
+
+        Keyword Args:
+            mutate: ``False`` leaves the agents not chosen as they are, except where a chosen earlier agent
+                comes back (elitist selection): :meth:`recall`.
         """
         if rollout is None:
             rollout, returns = self.evaluate()
@@ -321,7 +328,7 @@ class MetaController:
         free = [i for i in range(self.num_agents) if i not in set(kept)]
         back = [elites[i - self.num_agents] for i in chosen if i >= self.num_agents]
         restored = dict(zip(restoration_slots(free, [e.slot for e in back]), back))
-        mutated = [i for i in free if i not in restored]
+        mutated = [i for i in free if i not in restored] if mutate else []
         routes = None if route_classes is None else torch.as_tensor(route_classes).tolist()
         if routes is None and self.route_class is not None:
             positions = rollout[:, 0].get((NEXT, POSITION))
@@ -349,6 +356,28 @@ class MetaController:
         )
         self.events.append(event)
         return event
+
+    def recall(self, iteration: int, evaluation: Any) -> SelectionEvent:
+        """The last selection of an elitist run: the agents the previous selection kept compete with the
+        current ones once more, and those the DPP picks come back in place of current agents it did not pick
+        (their own slots where free, :func:`restoration_slots`); nothing is mutated.
+
+        After it the population holds the K best-and-different agents of the current N and the earlier K,
+        and the N - K others as training left them: what a run keeps, with a route that training lost
+        after the last selection brought back.
+
+        Args:
+            iteration: the training iteration, recorded in the event.
+            evaluation: an evaluation of the current agents, as for :meth:`select`.
+
+        Raises:
+            ValueError: if the controller is not elitist (there is nothing to recall).
+        """
+        if not self.elitist:
+            raise ValueError(
+                "recall: needs elitist=True (the agents of the previous selection are what it recalls)"
+            )
+        return self.select_and_mutate(iteration, evaluation.rollout, evaluation.route_classes, mutate=False)
 
     def restore(self, slot: int, agent: KeptAgent) -> None:
         """Put an earlier kept agent into ``slot``: its actor, critic and code, with fresh optimiser state."""

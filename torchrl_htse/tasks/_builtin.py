@@ -137,6 +137,8 @@ MAZE = navigation_task(
             "gae_lambda": 0.95,  # with 1.0 an agent was at the goal in 3 of 48 evaluations (seed 0), 13 at 0.95
             "final_iterations": 0,  # the setting MAZE's results were measured with
             "elitist": True,  # a found route that training loses comes back at the next selection
+            # ... and after the last iteration: seeds 2 and 4 lost theirs in the last 100 iterations
+            "final_recall": True,
         },
     },
     description="a point mass passes three walls, each with several gaps, to a goal (400 steps)",
