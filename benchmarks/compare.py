@@ -191,9 +191,27 @@ def load_run(run: Path) -> dict[str, Any]:
         "summary": summary,
         "iterations": [int(row["iteration"]) for row in evals],
         "median_return": [row["eval/median_return"] for row in evals],
+        "before_recall": trained_before_recall(config, evals),
         "ppo_frames": ppo_frames,
         "data_frames": data_frames,
     }
+
+
+def trained_before_recall(config: dict[str, Any], evals: list[dict[str, float]]) -> float | None:
+    """The success rate of the trained population at the end, where the run's final population is the one
+    after HTSE's final recall (``final_recall``); None for every other run.
+
+    The last ``eval.csv`` row holds the trained population in ``eval/`` and the recalled one in ``post/``.
+
+    Examples:
+        >>> trained_before_recall({"final_recall": True}, [{"eval/success_rate": 0.0, "post/success_rate": 0.1}])
+        0.0
+        >>> trained_before_recall({}, [{"eval/success_rate": 0.2}]) is None
+        True
+    """
+    if not config.get("final_recall") or not evals or "eval/success_rate" not in evals[-1]:
+        return None
+    return evals[-1]["eval/success_rate"]
 
 
 def load_method(out_dir: Path, method: str) -> dict[int, dict[str, Any]]:
@@ -422,6 +440,16 @@ def table_rows(results: dict[str, dict[int, dict[str, Any]]]) -> list[dict[str, 
             bool(r["summary"].get("reached_goal") and any(r["summary"]["reached_goal"]))
             for r in runs.values()
         )
+        before = [r["before_recall"] for r in runs.values() if r.get("before_recall") is not None]
+        row["before_recall"] = (
+            None
+            if not before
+            else {
+                "runs": len(before),
+                "success_rate": dict(zip(("mean", "std"), mean_std(before))),
+                "seeds_with_success": sum(v > 0 for v in before),
+            }
+        )
         row["wall_time_s"] = dict(zip(("mean", "std"), mean_std([r["wall_time_s"] for r in runs.values()])))
         ppo = [r["ppo_frames"] for r in runs.values()]
         data = [r["data_frames"] for r in runs.values()]
@@ -502,6 +530,16 @@ def markdown_table(rows: list[dict[str, Any]], env: str, jobs: int = 1, nodes: i
             cells.insert(-2, _fmt(row.get("collision_rate"), 2))
         lines.append("| " + " | ".join(cells) + " |")
     budget = rows[0]["budget"] if rows else {}
+    for row in rows:
+        if row.get("before_recall"):
+            b = row["before_recall"]
+            lines += [
+                "",
+                f"{row['method']}'s final population is the one after its final recall (`--final-recall`: the agents "
+                f"of the last selection compete once more, nothing is mutated); before it, the trained population "
+                f"had {b['success_rate']['mean']:.2f} of its agents at the goal on average, and an agent at the goal "
+                f"in {b['seeds_with_success']} of {b['runs']} runs.",
+            ]
     lines += [
         "",
         f"{env.upper()}, final evaluation of each run, mean over seeds [95% percentile-bootstrap interval of "

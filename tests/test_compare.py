@@ -37,7 +37,40 @@ def table_cells(out: Path, table: int = 0) -> dict[str, list[str]]:
 
 
 sys.path.insert(0, str(ROOT / "benchmarks"))
-from compare import bootstrap_mean_interval, permutation_test, route_seed_counts  # noqa: E402
+from compare import (  # noqa: E402
+    TABLE_METRICS,
+    bootstrap_mean_interval,
+    markdown_table,
+    permutation_test,
+    route_seed_counts,
+    table_rows,
+)
+
+
+def _fake_run(success: float, before_recall: float | None) -> dict:
+    final = {key: success for key, _ in TABLE_METRICS}
+    return {
+        "summary": {"final": final, "reached_goal": [success > 0]},
+        "config": {"final_recall": before_recall is not None},
+        "before_recall": before_recall,
+        "wall_time_s": 1.0,
+        "process_wall_time": True,
+        "ppo_frames": 10,
+        "data_frames": 0,
+    }
+
+
+def test_the_table_says_what_the_population_held_before_a_final_recall():
+    results = {
+        "HTSE": {0: _fake_run(0.1, 0.0), 1: _fake_run(0.2, 0.1), 2: _fake_run(0.0, 0.0)},
+        "DvD-PPO": {0: _fake_run(0.1, None)},
+    }
+    rows = table_rows(results)
+    assert rows[0]["before_recall"]["seeds_with_success"] == 1 and rows[1]["before_recall"] is None
+    table = markdown_table(rows, "maze")
+    assert "HTSE's final population is the one after its final recall" in table
+    assert "had 0.03 of its agents at the goal on average, and an agent at the goal in 1 of 3 runs" in table
+    assert "DvD-PPO's final population" not in table
 
 
 def test_route_counts_say_in_how_many_seeds_each_route_reached_the_goal():
