@@ -172,6 +172,12 @@ def test_task_defaults_come_under_the_flags():
     assert (point.gae_lambda, point.final_iterations, point.steps_per_iteration) == (1.0, None, 100)
     maze = parse_config(HTSEConfig, ["--env", "maze", "--gae-lambda", "0.9"])
     assert maze.selection_interval == 100 and maze.gae_lambda == 0.9, "the flag wins over the task's default"
-    assert PopulationConfig.for_task("point") == PopulationConfig(), "POINT sets no baseline defaults"
+    # every method gets the task's population budget, the one the comparisons run at
+    for cls in (PopulationConfig, HTSEConfig):
+        for task in ("point", "maze"):
+            cfg = cls.for_task(task)
+            budget = (cfg.steps_per_iteration, cfg.iterations, cfg.eval_interval, cfg.checkpoint_interval)
+            assert budget == (100, 700 if task == "point" else 1200, 25, 25), (cls.__name__, task)
+    assert PopulationConfig.for_task("point").gae_lambda == PopulationConfig().gae_lambda
     with pytest.raises(SystemExit, match="env must be a registered task"):
         parse_config(HTSEConfig, ["--env", "moon"])

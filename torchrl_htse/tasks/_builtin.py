@@ -39,15 +39,21 @@ from ._task import Task, episode_trajectory, register_task, success_from_key
 #: steps (24 s: time to wait for the last crossing car and still reach the goal).
 INTERSECTION_SETTINGS: dict[str, int | float] = {"step_length": 0.1, "frame_skip": 3, "max_steps": 80}
 
-#: HTSE's defaults on POINT, as measured (see docs/results): half-episode iterations, GAE lambda 1 (every
-#: selection gives half the agents a fresh critic, whose early guesses pulled them to the wall at 0.95),
-#: and one interval without selection at the end, so the final population is trained, not half fresh.
-POINT_HTSE_DEFAULTS: dict[str, Any] = {
-    "selection_interval": 50,
+#: The population budget on POINT, every method's default (the comparisons run every method at it):
+#: half-episode iterations, 700 of them, evaluated and checkpointed every 25.
+POINT_BUDGET: dict[str, Any] = {
     "steps_per_iteration": 100,
     "iterations": 700,
     "eval_interval": 25,
     "checkpoint_interval": 25,
+}
+
+#: HTSE's defaults on POINT, as measured (see docs/results): POINT's budget, GAE lambda 1 (every
+#: selection gives half the agents a fresh critic, whose early guesses pulled them to the wall at 0.95),
+#: and one interval without selection at the end, so the final population is trained, not half fresh.
+POINT_HTSE_DEFAULTS: dict[str, Any] = {
+    "selection_interval": 50,
+    **POINT_BUDGET,
     "final_iterations": None,
     "gae_lambda": 1.0,
     "exploration_scale": 1.0,
@@ -109,6 +115,7 @@ POINT = navigation_task(
     point_route_class,
     POINT_ROUTES,
     defaults={
+        "population": POINT_BUDGET,
         "htse": POINT_HTSE_DEFAULTS,
         # equal tuning on seeds 100-101 (benchmarks/results/tuning_point/dvd_point): 0.50 of the agents
         # at the goal with 1.0, 0.25 with 0.95
@@ -129,7 +136,7 @@ MAZE = navigation_task(
     defaults={
         # every method: PPO grew stuck agents' action scale to 15-30, so that even the agents at the goal
         # reached it in none of their sampled rollouts and training lost the route (benchmarks/action_noise.py)
-        "population": {"max_action_scale": 1.5},
+        "population": {"max_action_scale": 1.5, **POINT_BUDGET, "iterations": 1200},
         "htse": {
             **POINT_HTSE_DEFAULTS,
             "selection_interval": 100,  # paper: M = 100 on MAZE

@@ -225,9 +225,9 @@ class Task:
             >>> get_task("point").defaults_for("htse")["gae_lambda"]
             1.0
             >>> get_task("maze").defaults_for("qd")  # MAZE's "population" entry: every method's
-            {'max_action_scale': 1.5}
-            >>> get_task("point").defaults_for("dvd")  # picked by DvD-PPO's own tuning sweep
-            {'gae_lambda': 1.0}
+            {'max_action_scale': 1.5, 'steps_per_iteration': 100, 'iterations': 1200, 'eval_interval': 25, 'checkpoint_interval': 25}
+            >>> get_task("point").defaults_for("dvd")["gae_lambda"]  # picked by DvD-PPO's own tuning sweep
+            1.0
         """
         if algorithm not in ALGORITHMS:
             raise ValueError(f"algorithm must be one of {ALGORITHMS}, got {algorithm!r}")
