@@ -148,6 +148,41 @@ def test_tanh_normal_math_samples_and_scores_as_tanh_normal(box):
     assert torch.equal(math.log_prob(math.location(loc), scale, *math.pre_image(action)), expected)
 
 
+@pytest.mark.parametrize("box", ["unit", "other"])
+def test_the_deterministic_action_is_tanh_normals_to_the_bit(box):
+    """The evaluations' fast path: TanhNormal's deterministic sample and its log-probability, also where tanh saturates."""
+    from tensordict.nn import TensorDictModule
+    from torchrl.envs.utils import ExplorationType, set_exploration_type
+    from torchrl.modules import TanhNormal
+
+    from torchrl_htse.modules import ReplayScoredActor
+
+    low, high = (
+        (-1.0, 1.0) if box == "unit" else (torch.tensor([-2.0, 0.0, -1.0]), torch.tensor([2.0, 3.0, 1.0]))
+    )
+    kwargs = {"low": low, "high": high, "tanh_loc": True, "upscale": 5.0}
+    math = TanhNormalMath.from_kwargs(kwargs)
+    loc = torch.cat([torch.randn(5, 3) * 4, torch.full((1, 3), 50.0), torch.full((1, 3), -50.0)])
+    dist = TanhNormal(loc, torch.rand(7, 3) + 0.1, **kwargs)
+    assert torch.equal(math.squash(math.location(loc)), dist.deterministic_sample)
+
+    net = TensorDictModule(lambda obs: (obs * 40.0, obs.abs() + 0.1), ["observation"], ["loc", "scale"])
+    actor = ReplayScoredActor(
+        net,
+        in_keys=["loc", "scale"],
+        distribution_class=TanhNormal,
+        distribution_kwargs=kwargs,
+        return_log_prob=True,
+    )
+    assert actor._tanh_normal is not None, "the fast path applies"
+    td = TensorDict(observation=torch.randn(64, 3), batch_size=[64])
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        out = actor(td.clone())
+    expected = actor.get_dist(out).deterministic_sample
+    assert torch.equal(out["action"], expected)
+    assert torch.equal(out["action_log_prob"], actor.get_dist(out).log_prob(expected.clone()))
+
+
 def test_reference_update_runs_and_moves_the_weights(batch):
     ppo = make_ppo(seed=5)
     reference = ppo_speed.ReferencePPO(

@@ -89,10 +89,13 @@ class ReplayScoredActor(ProbabilisticActor):
         self, tensordict: TensorDictBase = None, tensordict_out: TensorDictBase | None = None, **kwargs
     ):
         sampler = self.module[-1]
-        random = (interaction_type() or sampler.default_interaction_type) is InteractionType.RANDOM
-        if self._tanh_normal is not None and random and sampler.return_log_prob:
-            if tensordict_out is None and not kwargs and tensordict is not None:
+        mode = interaction_type() or sampler.default_interaction_type
+        plain_call = tensordict_out is None and not kwargs and tensordict is not None
+        if self._tanh_normal is not None and plain_call:
+            if mode is InteractionType.RANDOM and sampler.return_log_prob:
                 return self._sample(tensordict)
+            if mode is InteractionType.DETERMINISTIC:  # evaluations: the mean action, on plain tensors too
+                return self._deterministic(tensordict)
         out = super().forward(tensordict, tensordict_out, **kwargs)
         sampler = self.module[-1]
         key = sampler.log_prob_key
@@ -101,6 +104,22 @@ class ReplayScoredActor(ProbabilisticActor):
             (action_key,) = sampler.dist_sample_keys
             out.set(key, dist.log_prob(out.get(action_key).clone()))
         return out
+
+    def _deterministic(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """Runs the networks, then writes ``TanhNormal.deterministic_sample`` (and its log-probability where the
+        actor returns one) with :class:`TanhNormalMath`."""
+        for module in self.module[:-1]:
+            tensordict = module(tensordict)
+        sampler, math = self.module[-1], self._tanh_normal
+        loc_key, scale_key = sampler.in_keys
+        location = math.location(tensordict.get(loc_key))
+        action = math.squash(location)
+        (action_key,) = sampler.dist_sample_keys
+        tensordict.set(action_key, action)
+        if sampler.return_log_prob:
+            scale = tensordict.get(scale_key)
+            tensordict.set(sampler.log_prob_key, math.log_prob(location, scale, *math.pre_image(action)))
+        return tensordict
 
     def _sample(self, tensordict: TensorDictBase) -> TensorDictBase:
         """Runs the networks, then samples and scores a TanhNormal action with :class:`TanhNormalMath`."""

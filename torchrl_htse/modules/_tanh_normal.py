@@ -59,8 +59,13 @@ class TanhNormalMath:
     def sample(self, location: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
         """One action per row, drawing the same normal noise as ``TanhNormal.rsample``."""
         eps = torch.empty(location.shape, dtype=location.dtype, device=location.device).normal_()
-        lim = 1.0 - torch.finfo(location.dtype).resolution
-        action = (location + eps * scale).tanh().clamp(-lim, lim)
+        return self.squash(location + eps * scale)
+
+    def squash(self, x: torch.Tensor) -> torch.Tensor:
+        """The action of the Gaussian value ``x``: TorchRL's safe ``tanh`` (clamped short of the bounds), then
+        the box; ``squash(location)`` is ``TanhNormal.deterministic_sample``."""
+        lim = 1.0 - torch.finfo(x.dtype).resolution
+        action = x.tanh().clamp(-lim, lim)
         if self.affine:
             action = (self.high + self.low) / 2 + (self.high - self.low) / 2 * action
         return action
