@@ -262,3 +262,31 @@ def test_a_zoo_that_is_not_one_is_refused_naming_the_file(tmp_path):
     torch.save({"version": 99}, bad)
     with pytest.raises(ValueError, match="not a zoo of version 2"):
         load_population(bad)
+
+
+def test_a_studys_wall_time_counts_an_attempt_whose_driver_dies(tmp_path, monkeypatch):
+    """wall_time.json grows while the recipe runs, so a driver killed mid-run (a session ended, a node lost)
+    leaves the time its attempt took, and the next attempt adds to it."""
+    from torchrl_htse.study import RunSpec, _execute
+
+    monkeypatch.setattr(_execute, "WALL_TIME_EVERY", 0.1)
+    script = tmp_path / "slow_recipe.py"
+    script.write_text("import time\ntime.sleep(1.5)\n")
+    spec = RunSpec("slow", script, tmp_path / "slow")
+    spec.folder.mkdir()
+    (spec.folder / _execute.WALL_TIME).write_text(json.dumps({"wall_time_s": 100.0}))  # an earlier attempt
+    seen: list[float] = []
+
+    def watch():
+        for _ in range(30):
+            threading.Event().wait(0.05)
+            path = spec.folder / _execute.WALL_TIME
+            seen.append(json.loads(path.read_text())["wall_time_s"])
+
+    watcher = threading.Thread(target=watch)
+    watcher.start()
+    attempt = _execute.run_attempt(spec, str(tmp_path), sys.executable)
+    watcher.join()
+    total = json.loads((spec.folder / _execute.WALL_TIME).read_text())["wall_time_s"]
+    assert 100.0 < max(seen) < total, "written while the recipe ran, before it ended"
+    assert total == pytest.approx(100.0 + attempt.wall_time_s) and attempt.wall_time_s >= 1.5

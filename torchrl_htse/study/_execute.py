@@ -18,6 +18,8 @@ from ._spec import RunSpec, find_run
 
 #: per run folder: the recipe's process wall time in seconds, summed over attempts
 WALL_TIME = "wall_time.json"
+#: seconds between updates of ``wall_time.json`` while a recipe runs: a driver killed mid-run loses at most this
+WALL_TIME_EVERY = 30.0
 #: lines of a failed run's log that its error shows
 TAIL_LINES = 20
 
@@ -52,10 +54,31 @@ def _die_with_parent(parent: int) -> None:
         os._exit(1)
 
 
-def _add_wall_time(folder: Path, seconds: float) -> None:
+def _wall_time(folder: Path) -> float:
+    """The wall time the earlier attempts at this run wrote (0 for the first)."""
     path = folder / WALL_TIME
-    previous = json.loads(path.read_text())["wall_time_s"] if path.exists() else 0.0
-    path.write_text(json.dumps({"wall_time_s": previous + seconds}) + "\n")
+    return json.loads(path.read_text())["wall_time_s"] if path.exists() else 0.0
+
+
+def _write_wall_time(folder: Path, seconds: float) -> None:
+    path, tmp = folder / WALL_TIME, folder / f".{WALL_TIME}.tmp"
+    tmp.write_text(json.dumps({"wall_time_s": seconds}) + "\n")
+    os.replace(tmp, path)
+
+
+def _wait_counting(process: subprocess.Popen, folder: Path, before: float, started: float) -> int:
+    """Wait for the recipe, writing ``before`` + its time so far to ``wall_time.json`` every
+    :data:`WALL_TIME_EVERY` seconds, so an attempt whose driver is killed still counts; the return code."""
+    try:
+        while True:
+            try:
+                return process.wait(timeout=WALL_TIME_EVERY)
+            except subprocess.TimeoutExpired:
+                _write_wall_time(folder, before + time.perf_counter() - started)
+    except BaseException:  # as subprocess.run does: an interrupted driver does not leave its recipe running
+        process.kill()
+        process.wait()
+        raise
 
 
 def run_attempt(
@@ -93,27 +116,28 @@ def run_attempt(
         return Attempt(run, resumed=False, skipped=True, host=host, wall_time_s=0.0)
     command = spec.command(python, Path(root), resume=run)
     log_path = spec.folder / "log.txt"
+    before = _wall_time(spec.folder)
     started = time.perf_counter()
     with open(log_path, "a") as log:
         log.write(
             f"## attempt {attempt} on {host} at {time.strftime('%Y-%m-%d %H:%M:%S')}: {' '.join(command)}\n"
         )
         log.flush()
-        result = subprocess.run(
+        process = subprocess.Popen(
             command,
             stdout=log,
             stderr=subprocess.STDOUT,
             cwd=root,
             env=None if threads is None else {**os.environ, "OMP_NUM_THREADS": str(threads)},
-            check=False,
             preexec_fn=functools.partial(_die_with_parent, os.getpid()),
         )
+        returncode = _wait_counting(process, spec.folder, before, started)
     elapsed = time.perf_counter() - started
-    _add_wall_time(spec.folder, elapsed)
-    if result.returncode != 0:
+    _write_wall_time(spec.folder, before + elapsed)
+    if returncode != 0:
         tail = log_path.read_text().strip().splitlines()[-TAIL_LINES:]
         raise RunFailed(
-            f"{spec.name} exited with code {result.returncode} after {elapsed:.0f} s on {host} ({log_path}):\n"
+            f"{spec.name} exited with code {returncode} after {elapsed:.0f} s on {host} ({log_path}):\n"
             + "\n".join(tail)
         )
     return Attempt(
