@@ -110,7 +110,7 @@ def parent_of(pid: int) -> int:
 
 def kill_worker_after_first_checkpoint(folder: Path, killed: dict) -> None:
     """SIGKILL the Ray worker that runs the recipe under ``folder`` once the recipe has checkpointed."""
-    deadline = time.monotonic() + 120
+    deadline = time.monotonic() + 600  # a loaded machine can take minutes to start a recipe
     while time.monotonic() < deadline and not list(folder.glob("*/checkpoints/last.pt")):
         time.sleep(0.02)
     recipe = recipe_process(folder)
