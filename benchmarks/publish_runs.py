@@ -2,8 +2,9 @@
 
 Every file under ``SOURCE`` is copied to ``DEST`` except ``checkpoints/`` folders; in the text files
 (JSON, CSV, Markdown, logs) the paths a run recorded (its ``run_dir`` and ``runs`` folder, and
-``SOURCE`` itself) become their new place relative to the repository, and the interpreter's absolute
-path becomes ``python``, so the records name where they now live.
+``SOURCE`` itself, also as the recipes wrote it relative to the checkout they ran in, when that is another
+git worktree) become their new place relative to the repository, the interpreter's absolute path becomes
+``python`` and its installation ``<python>``, so the records name where they now live.
 
     python benchmarks/publish_runs.py /tmp/point_runs benchmarks/results/htse_point_threads
 """
@@ -13,6 +14,7 @@ from __future__ import annotations
 import argparse
 import json
 import shutil
+import subprocess
 import sys
 from pathlib import Path
 
@@ -29,7 +31,13 @@ def publish(source: Path, dest: Path) -> list[Path]:
         shown = str(dest.relative_to(ROOT))
     except ValueError:
         shown = str(dest)
-    common = [(str(source), shown), (f"{sys.executable} {ROOT}/", "python "), (f"{ROOT}/", "")]
+    roots = [ROOT, *([] if (checkout := _checkout(source)) in (None, ROOT) else [checkout])]
+    # this repository, and the checkout the runs were made in (a git worktree) if another: the runs' folder
+    # as the recipes wrote it (relative to their checkout), the interpreter, then the roots themselves
+    common = [(str(source), shown)]
+    common += [(f"{source.relative_to(r)}/", f"{shown}/") for r in roots if source.is_relative_to(r)]
+    common += [(f"{sys.executable} ", "python ")] + [(f"{root}/", "") for root in roots]
+    common.append((f"{sys.base_prefix}/", "<python>/"))  # the interpreter's own files, in tracebacks
     recorded = {run: _recorded_paths(run, Path(shown) / run.relative_to(source)) for run in _run_dirs(source)}
     written = []
     for path in sorted(source.rglob("*")):
@@ -48,6 +56,14 @@ def publish(source: Path, dest: Path) -> list[Path]:
             shutil.copy2(path, target)
         written.append(target)
     return written
+
+
+def _checkout(source: Path) -> Path | None:
+    """The root of the git checkout holding ``source``, or None outside one."""
+    result = subprocess.run(
+        ["git", "rev-parse", "--show-toplevel"], cwd=source, capture_output=True, text=True, check=False
+    )
+    return Path(result.stdout.strip()).resolve() if result.returncode == 0 else None
 
 
 def _run_dirs(source: Path) -> list[Path]:
