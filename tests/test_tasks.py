@@ -71,7 +71,7 @@ def test_the_point_default_is_the_one_the_recipe_had():
     assert (maze.selection_interval, maze.iterations, maze.gae_lambda, maze.final_iterations) == (
         100,
         1200,
-        0.95,
+        1.0,
         0,
     )
     assert maze.elitist and maze.final_recall

@@ -141,7 +141,9 @@ MAZE = navigation_task(
             **POINT_HTSE_DEFAULTS,
             "selection_interval": 100,  # paper: M = 100 on MAZE
             "iterations": 1200,
-            "gae_lambda": 0.95,  # with 1.0 an agent was at the goal in 3 of 48 evaluations (seed 0), 13 at 0.95
+            # equal tuning on seeds 100-101 (benchmarks/results/tuning_maze/htse_maze): an agent at the goal at
+            # the end of both runs with 1.0, of neither with 0.95
+            "gae_lambda": 1.0,
             "final_iterations": 0,  # the setting MAZE's results were measured with
             "elitist": True,  # a found route that training loses comes back at the next selection
             # ... and after the last iteration: seeds 2 and 4 lost theirs in the last 100 iterations
