@@ -61,6 +61,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _results import write_results
+from _study_cli import exit_on_failed_runs, run_or_exit
 
 from torchrl_htse.htse import HTSEConfig
 from torchrl_htse.metrics import signed_log
@@ -68,12 +69,9 @@ from torchrl_htse.plotting import save_figure
 from torchrl_htse.study import (
     WALL_TIME,
     RunSpec,
-    Study,
     StudyReport,
     add_study_arguments,
-    backend_from_args,
     find_run,
-    run_study,
 )
 from torchrl_htse.tasks import resolve_task
 
@@ -684,22 +682,11 @@ def main(argv: list[str] | None = None) -> None:
             shared["checkpoint_interval"] = args.checkpoint_interval
         htse = {**shared, **{k: chosen[k] for k in HTSE_ONLY}}
         budgets = {method: htse if method == "HTSE" else shared for method in METHODS}
-        try:
-            backend = backend_from_args(args)
-            study = Study(
-                run_specs(args.env, args.seeds, args.methods, budgets, out_dir, task_options), root=ROOT
-            )
-            report = run_study(study, backend, retries=args.retries, progress=not args.no_progress)
-        except ValueError as error:
-            raise SystemExit(f"error: {error}") from None
+        report = run_or_exit(
+            lambda: run_specs(args.env, args.seeds, args.methods, budgets, out_dir, task_options), args, ROOT
+        )
         record_jobs(out_dir, report)
-        if report.failed:
-            if len(report.failed) < len(report.results):
-                aggregate(out_dir, args.env, args.figure_seed, argv)
-            raise SystemExit(
-                f"{len(report.failed)} run(s) failed, the table has the others: "
-                + "; ".join(f"{r.spec.name} ({r.spec.folder / 'log.txt'})" for r in report.failed)
-            )
+        exit_on_failed_runs(report, lambda: aggregate(out_dir, args.env, args.figure_seed, argv))
     aggregate(out_dir, args.env, args.figure_seed, argv)
 
 

@@ -28,9 +28,10 @@ from typing import Any
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import sweep
 from _results import write_results
+from _study_cli import exit_on_failed_runs, run_or_exit
 from compare import METHODS, SHARED, flags, htse_defaults, recipe_script
 
-from torchrl_htse.study import Study, add_study_arguments, backend_from_args, run_study
+from torchrl_htse.study import add_study_arguments
 
 ROOT = Path(__file__).resolve().parents[1]
 #: each method's folder name under ``tuning_<env>/``: ``<prefix>_<env>``
@@ -197,21 +198,13 @@ def main(argv: list[str] | None = None) -> None:
     args, extra = parse_args(list(sys.argv[1:] if argv is None else argv))
     out_dir = (args.out_dir or ROOT / "benchmarks" / "results" / f"tuning_{args.env}").absolute()
     if not args.table_only:
-        try:
+
+        def runs() -> list:
             grid = sweep.parse_grid(args.grid or ["gae_lambda=0.95,1.0"])
-            backend = backend_from_args(args)
-            runs = specs(args.env, grid, args.seeds, out_dir, extra, shlex.split(args.htse_flags))
-            study = Study(runs, root=ROOT)
-            report = run_study(study, backend, retries=args.retries, progress=not args.no_progress)
-        except ValueError as error:
-            raise SystemExit(f"error: {error}") from None
-        if report.failed:
-            if len(report.failed) < len(report.results):
-                aggregate(out_dir, args.env)
-            raise SystemExit(
-                f"{len(report.failed)} run(s) failed, the tables have the others: "
-                + "; ".join(f"{r.spec.name} ({r.spec.folder / 'log.txt'})" for r in report.failed)
-            )
+            return specs(args.env, grid, args.seeds, out_dir, extra, shlex.split(args.htse_flags))
+
+        report = run_or_exit(runs, args, ROOT)
+        exit_on_failed_runs(report, lambda: aggregate(out_dir, args.env))
     aggregate(out_dir, args.env)
 
 

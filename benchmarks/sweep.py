@@ -30,8 +30,9 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _results import write_results
+from _study_cli import exit_on_failed_runs, run_or_exit
 
-from torchrl_htse.study import RunSpec, Study, add_study_arguments, backend_from_args, run_study
+from torchrl_htse.study import RunSpec, add_study_arguments
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -218,25 +219,18 @@ def main(argv: list[str] | None = None) -> None:
     script = args.recipe.resolve()
     out_dir = (args.out_dir or ROOT / "benchmarks" / "results" / f"sweep_{script.stem}_{args.env}").absolute()
     if not args.table_only:
-        try:
+
+        def runs() -> list:
             if not script.is_file():
                 raise ValueError(f"recipe {args.recipe} is not a file")
             grid = parse_grid(args.grid)
             if not grid:
                 raise ValueError("--grid: give at least one FIELD=V1,V2,...")
-            backend = backend_from_args(args)
             check_fields(script, grid)
-            study = Study(run_specs(script, grid, args.seeds, args.env, out_dir, extra), root=ROOT)
-            report = run_study(study, backend, retries=args.retries, progress=not args.no_progress)
-        except ValueError as error:
-            raise SystemExit(f"error: {error}") from None
-        if report.failed:
-            if len(report.failed) < len(report.results):
-                aggregate(out_dir, args.rank_by)
-            raise SystemExit(
-                f"{len(report.failed)} run(s) failed, the table has the others: "
-                + "; ".join(f"{r.spec.name} ({r.spec.folder / 'log.txt'})" for r in report.failed)
-            )
+            return run_specs(script, grid, args.seeds, args.env, out_dir, extra)
+
+        report = run_or_exit(runs, args, ROOT)
+        exit_on_failed_runs(report, lambda: aggregate(out_dir, args.rank_by))
     aggregate(out_dir, args.rank_by)
 
 
