@@ -149,6 +149,9 @@ MAZE = navigation_task(
             # ... and after the last iteration: seeds 2 and 4 lost theirs in the last 100 iterations
             "final_recall": True,
         },
+        # equal tuning on seeds 100-101 (benchmarks/results/tuning_maze/dvd_maze): no agent at the goal at the
+        # end with either lambda; 1.0 has the higher QD-score (40,139 against 34,618)
+        "dvd": {"gae_lambda": 1.0},
     },
     description="a point mass passes three walls, each with several gaps, to a goal (400 steps)",
 )
