@@ -128,15 +128,21 @@ def test_fused_path_is_kept_off_where_it_does_not_apply():
     assert ppo._fused is None
 
 
-@pytest.mark.parametrize("box", ["unit", "other"])
-def test_tanh_normal_math_samples_and_scores_as_tanh_normal(box):
+@pytest.fixture(params=["unit", "other"])
+def kwargs(request) -> dict:
+    """TanhNormal's distribution_kwargs on [-1, 1] and on a box that needs its affine transform."""
+    low, high = (
+        (-1.0, 1.0)
+        if request.param == "unit"
+        else (torch.tensor([-2.0, 0.0, -1.0]), torch.tensor([2.0, 3.0, 1.0]))
+    )
+    return {"low": low, "high": high, "tanh_loc": True, "upscale": 5.0}
+
+
+def test_tanh_normal_math_samples_and_scores_as_tanh_normal(kwargs):
     """Same draws from the generator, same actions, same log-probabilities, to the bit."""
     from torchrl.modules import TanhNormal
 
-    low, high = (
-        (-1.0, 1.0) if box == "unit" else (torch.tensor([-2.0, 0.0, -1.0]), torch.tensor([2.0, 3.0, 1.0]))
-    )
-    kwargs = {"low": low, "high": high, "tanh_loc": True, "upscale": 5.0}
     math = TanhNormalMath.from_kwargs(kwargs)
     loc, scale = torch.randn(5, 3) * 4, torch.rand(5, 3) + 0.1
     torch.manual_seed(0)
@@ -148,8 +154,7 @@ def test_tanh_normal_math_samples_and_scores_as_tanh_normal(box):
     assert torch.equal(math.log_prob(math.location(loc), scale, *math.pre_image(action)), expected)
 
 
-@pytest.mark.parametrize("box", ["unit", "other"])
-def test_the_deterministic_action_is_tanh_normals_to_the_bit(box):
+def test_the_deterministic_action_is_tanh_normals_to_the_bit(kwargs):
     """The evaluations' fast path: TanhNormal's deterministic sample and its log-probability, also where tanh saturates."""
     from tensordict.nn import TensorDictModule
     from torchrl.envs.utils import ExplorationType, set_exploration_type
@@ -157,10 +162,6 @@ def test_the_deterministic_action_is_tanh_normals_to_the_bit(box):
 
     from torchrl_htse.modules import ReplayScoredActor
 
-    low, high = (
-        (-1.0, 1.0) if box == "unit" else (torch.tensor([-2.0, 0.0, -1.0]), torch.tensor([2.0, 3.0, 1.0]))
-    )
-    kwargs = {"low": low, "high": high, "tanh_loc": True, "upscale": 5.0}
     math = TanhNormalMath.from_kwargs(kwargs)
     loc = torch.cat([torch.randn(5, 3) * 4, torch.full((1, 3), 50.0), torch.full((1, 3), -50.0)])
     dist = TanhNormal(loc, torch.rand(7, 3) + 0.1, **kwargs)
