@@ -3,7 +3,8 @@
 Each method (HTSE, DvD-PPO, QD-PPO) runs the same grid (by default GAE lambda 0.95 / 1.0) on tuning seeds
 that the comparison does not use (100 and 101), with the population budget ``benchmarks/compare.py`` gives
 it; per method the cell with the highest mean success rate is picked, ties broken by the higher mean
-QD-score. All runs form one study, so ``--jobs 2`` keeps two runs going across the methods; finished runs
+QD-score, then (a task without an archive, such as the intersection, has no QD-score) the higher mean
+median return. All runs form one study, so ``--jobs 2`` keeps two runs going across the methods; finished runs
 are skipped and interrupted ones resumed, as in ``compare.py``.
 
     python benchmarks/equal_tuning.py --env maze --jobs 2
@@ -18,7 +19,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import math
 import shlex
 import sys
@@ -38,6 +38,8 @@ ROOT = Path(__file__).resolve().parents[1]
 PREFIX: dict[str, str] = {"HTSE": "htse", "DvD-PPO": "dvd", "QD-PPO": "qd"}
 #: the tuning seeds: none of them is a seed of the comparison (0 .. seeds - 1)
 TUNING_SEEDS = (100, 101)
+#: what a pick compares, in order (mean over the tuning seeds, higher is better)
+PICK_ORDER = ("success_rate", "qd_score", "median_return")
 
 
 def method_dir(out_dir: Path, method: str, env: str) -> Path:
@@ -46,12 +48,16 @@ def method_dir(out_dir: Path, method: str, env: str) -> Path:
 
 
 def _mean(row: dict[str, Any], metric: str) -> float:
+    """The mean, rounded to 6 digits so that equal rates are equal (0.6 + 0.6 against 0.7 + 0.5 in floats)."""
     cell = row["metrics"].get(metric)
-    return -math.inf if cell is None or math.isnan(cell["mean"]) else cell["mean"]
+    return -math.inf if cell is None or math.isnan(cell["mean"]) else round(cell["mean"], 6)
 
 
 def pick(rows: list[dict[str, Any]]) -> dict[str, Any]:
-    """The cell with the highest mean success rate, then the highest mean QD-score; the first of equals.
+    """The cell with the highest mean success rate, then QD-score, then median return; the first of equals.
+
+    A task without an archive (``Task.archive_metrics=False``) has no QD-score: its ties go to the median
+    return.
 
     Examples:
         >>> rows = [
@@ -60,10 +66,16 @@ def pick(rows: list[dict[str, Any]]) -> dict[str, Any]:
         ... ]
         >>> pick(rows)["cell"]
         'gae_lambda=1.0'
+        >>> no_archive = [
+        ...     {"cell": "gae_lambda=0.95", "metrics": {"success_rate": {"mean": 0.6}, "median_return": {"mean": -88.0}}},
+        ...     {"cell": "gae_lambda=1.0", "metrics": {"success_rate": {"mean": 0.6}, "median_return": {"mean": -76.0}}},
+        ... ]
+        >>> pick(no_archive)["cell"]
+        'gae_lambda=1.0'
     """
     if not rows:
         raise ValueError("rows: no cell has a finished run")
-    return max(rows, key=lambda r: (_mean(r, "success_rate"), _mean(r, "qd_score")))
+    return max(rows, key=lambda r: tuple(_mean(r, metric) for metric in PICK_ORDER))
 
 
 def _mean_std(cell: dict[str, float] | None, digits: int) -> str:
@@ -75,8 +87,8 @@ def _mean_std(cell: dict[str, float] | None, digits: int) -> str:
 def choice_table(choices: dict[str, dict[str, Any]], env: str) -> str:
     """Markdown: every method's cells with mean success and QD-score, and which one each method gets."""
     lines = [
-        "| method | cell | seeds | success rate | QD-score | picked |",
-        "|---|---|---|---|---|---|",
+        "| method | cell | seeds | success rate | QD-score | median return | picked |",
+        "|---|---|---|---|---|---|---|",
     ]
     for method, choice in choices.items():
         for row in choice["rows"]:
@@ -84,11 +96,13 @@ def choice_table(choices: dict[str, dict[str, Any]], env: str) -> str:
             picked = "yes" if row["cell"] == choice["picked"] else ""
             success = _mean_std(row["metrics"].get("success_rate"), 2)
             qd = _mean_std(row["metrics"].get("qd_score"), 0)
-            lines.append(f"| {method} | {row['cell']} | {seeds} | {success} | {qd} | {picked} |")
+            median = _mean_std(row["metrics"].get("median_return"), 1)
+            lines.append(f"| {method} | {row['cell']} | {seeds} | {success} | {qd} | {median} | {picked} |")
     return (
         "\n".join(lines)
         + f"\n\n{env.upper()}, final evaluation of each run, mean ± std over the tuning seeds; per method the cell "
-        "with the highest mean success rate is picked, then the highest mean QD-score.\n"
+        "with the highest mean success rate is picked, then the highest mean QD-score, then the highest mean "
+        "median return.\n"
     )
 
 
@@ -147,11 +161,7 @@ def aggregate(out_dir: Path, env: str) -> dict[str, dict[str, Any]]:
             continue
         rows = sweep.aggregate(folder, "success_rate")
         choices[method] = {"picked": pick(rows)["cell"], "rows": rows}
-        for row in rows:  # the code that made the runs, as their summary.json says
-            commits |= {
-                str(json.loads((folder / run / "summary.json").read_text()).get("commit", "unknown"))
-                for run in row["runs"]
-            }
+        commits |= set((sweep.runs_commit(folder, rows) or "").split(", ")) - {""}
     if not choices:
         raise RuntimeError(f"no finished run under {out_dir}")
     (out_dir / "choice.md").write_text(choice_table(choices, env))
@@ -160,9 +170,9 @@ def aggregate(out_dir: Path, env: str) -> dict[str, dict[str, Any]]:
         out_dir / "choice.json",
         "equal_tuning",
         choices,
-        commit=None if commits <= {"unknown"} else ", ".join(sorted(commits)),
+        commit=", ".join(sorted(commits)) or None,
         env=env,
-        rule="success_rate, then qd_score",
+        rule=", then ".join(PICK_ORDER),
     )
     return choices
 

@@ -39,11 +39,15 @@ def test_every_method_runs_the_same_grid_at_the_same_budget(tmp_path):
         assert run.folder.parent.parent.parent.name in ("htse_maze", "dvd_maze", "qd_maze")
 
 
-def _finished(folder: Path, cell: str, seed: int, success: float, qd: float) -> None:
+def _finished(
+    folder: Path, cell: str, seed: int, success: float, qd: float | None, median: float = -1.0
+) -> None:
     run = folder / "runs" / cell / f"seed{seed}" / "run-1"
     run.mkdir(parents=True)
     (run / "config.json").write_text(json.dumps({"seed": seed}))
-    final = {"success_rate": success, "qd_score": qd, "median_return": -1.0}
+    final = {"success_rate": success, "median_return": median}
+    if qd is not None:
+        final["qd_score"] = qd
     (run / "summary.json").write_text(json.dumps({"final": final, "commit": "abc1234"}))
 
 
@@ -59,7 +63,31 @@ def test_each_method_gets_the_cell_with_the_best_success_then_qd_score(tmp_path)
         choices["DvD-PPO"]["picked"] == "gae_lambda=1.0" and choices["QD-PPO"]["picked"] == "gae_lambda=0.95"
     )
     payload = json.loads((tmp_path / "choice.json").read_text())
-    assert payload["commit"] == "abc1234" and payload["rule"] == "success_rate, then qd_score"
+    assert (
+        payload["commit"] == "abc1234"
+        and payload["rule"] == "success_rate, then qd_score, then median_return"
+    )
     table = (tmp_path / "choice.md").read_text()
-    assert "| DvD-PPO | gae_lambda=1.0 | 100, 101 | 0.20 ± 0.28 | 20 ± 0 | yes |" in table
+    assert "| DvD-PPO | gae_lambda=1.0 | 100, 101 | 0.20 ± 0.28 | 20 ± 0 | -1.0 ± 0.0 | yes |" in table
     assert (tmp_path / "dvd_maze" / "sweep.md").exists(), "each method's own sweep table"
+    sweep_payload = json.loads((tmp_path / "dvd_maze" / "sweep.json").read_text())
+    assert sweep_payload["commit"] == "abc1234", "a sweep table names the commit of its runs, not its own"
+
+
+def test_without_a_qd_score_a_tie_goes_to_the_higher_median_return(tmp_path):
+    # the intersection keeps no archive: its runs have no QD-score; 0.9 has the best median return, but
+    # lower success; 0.95 and 1.0 the same mean success (their float32 means differ in the 8th digit)
+    for cell, median in (("gae_lambda=0.95", -88.0), ("gae_lambda=1.0", -76.0), ("gae_lambda=0.9", -70.0)):
+        for seed in (100, 101):
+            rates = {
+                "gae_lambda=0.9": 0.4,
+                "gae_lambda=0.95": 0.6000000238418579,
+            }  # float32 rates, as recipes write
+            success = rates.get(cell, 0.5 if seed == 100 else 0.699999988079071)
+            _finished(tmp_path / "dvd_intersection", cell, seed, success, None, median)
+    choices = aggregate(tmp_path, "intersection")
+    assert choices["DvD-PPO"]["picked"] == "gae_lambda=1.0"
+    assert (
+        "| DvD-PPO | gae_lambda=0.95 | 100, 101 | 0.60 ± 0.00 | n/a | -88.0 ± 0.0 |  |"
+        in (tmp_path / "choice.md").read_text()
+    )

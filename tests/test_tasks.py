@@ -256,3 +256,12 @@ def test_own_env_example_runs_htse_on_point_maze(tmp_path):
     assert summary["task"] == "umaze" and "success_rate" in summary["final"]
     assert all(v == v for v in summary["final"].values()), summary["final"]
     assert [s["iteration"] for s in json.loads((run / "selections.json").read_text())] == [2]
+
+
+def test_the_equal_tuning_picks_reach_the_baselines_configs():
+    """``benchmarks/results/tuning_<env>/choice.md``'s picks are what the baseline recipes run."""
+    from torchrl_htse.baselines.dvd import DvDConfig
+
+    assert DvDConfig.for_task("maze").gae_lambda == 1.0
+    assert DvDConfig.for_task("intersection").gae_lambda == 1.0
+    assert HTSEConfig.for_task("intersection").gae_lambda == 0.95, "the tasks' entries are per method"

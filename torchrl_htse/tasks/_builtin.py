@@ -231,6 +231,9 @@ INTERSECTION = Task(
             "gae_lambda": 0.95,
             "final_iterations": 0,
         },
+        # equal tuning on seeds 100-101 (benchmarks/results/tuning_intersection/dvd_intersection): success 0.6
+        # with either lambda; 1.0 has the higher median return (-76.0 against -87.6; no archive, no QD-score)
+        "dvd": {"gae_lambda": 1.0},
     },
     description="an ego car crosses an intersection with crossing traffic on SUMO (80 steps of 0.3 s)",
 )
