@@ -342,28 +342,44 @@ def successful_routes(summary: dict[str, Any]) -> list[str] | None:
     return sorted({route for route, ok in zip(routes, reached, strict=True) if ok})
 
 
-def route_seed_counts(runs: dict[int, dict[str, Any]]) -> dict[str, int] | None:
-    """How many seeds have each route class among their successful agents (None where unknown)."""
+def route_seed_counts(runs: dict[int, dict[str, Any]], *, together: bool = False) -> dict[str, int] | None:
+    """How many seeds have each route class among their successful agents (None where unknown).
+
+    With ``together``, how many seeds have each *set* of route classes at the goal, named ``"a + b"``
+    (``"none"``: no agent at the goal): whether two styles come out of the same run.
+
+    Examples:
+        >>> def run(routes, reached):
+        ...     return {"summary": {"routes": routes, "reached_goal": reached}}
+        >>> runs = {0: run(["rush", "wait"], [True, True]), 1: run(["rush", "wait"], [True, False])}
+        >>> route_seed_counts(runs), route_seed_counts(runs, together=True)
+        ({'rush': 2, 'wait': 1}, {'rush': 1, 'rush + wait': 1})
+    """
     per_seed = [successful_routes(r["summary"]) for r in runs.values()]
     if any(routes is None for routes in per_seed):
         return None
     counts: dict[str, int] = {}
     for routes in per_seed:
-        for route in routes:
+        for route in [" + ".join(routes) or "none"] if together else routes:
             counts[route] = counts.get(route, 0) + 1
     return dict(sorted(counts.items(), key=lambda item: (-item[1], item[0])))
 
 
 def routes_table(rows: list[dict[str, Any]]) -> str:
     """Per method, the route classes among successful agents and in how many seeds each appears."""
-    lines = ["| method | seeds with an agent at the goal | route classes among successful agents (seeds) |"]
-    lines.append("|---|---|---|")
+    lines = [
+        "| method | seeds with an agent at the goal | route classes among successful agents (seeds) "
+        "| route classes together in one run (seeds) |"
+    ]
+    lines.append("|---|---|---|---|")
     for row in rows:
         counts, reached = row.get("successful_routes"), row.get("seeds_with_success")
         if counts is None:
             continue
-        shown = ", ".join(f"{route} ({n}/{len(row['seeds'])})" for route, n in counts.items()) or "none"
-        lines.append(f"| {row['method']} | {reached}/{len(row['seeds'])} | {shown} |")
+        seeds = len(row["seeds"])
+        shown = ", ".join(f"{route} ({n}/{seeds})" for route, n in counts.items()) or "none"
+        together = ", ".join(f"{routes} ({n}/{seeds})" for routes, n in row["successful_route_sets"].items())
+        lines.append(f"| {row['method']} | {reached}/{seeds} | {shown} | {together} |")
     return "\n".join(lines) + "\n" if len(lines) > 2 else ""
 
 
@@ -434,6 +450,7 @@ def table_rows(results: dict[str, dict[int, dict[str, Any]]]) -> list[dict[str, 
             else:
                 row[key] = None
         row["successful_routes"] = route_seed_counts(runs)
+        row["successful_route_sets"] = route_seed_counts(runs, together=True)
         row["seeds_with_success"] = sum(
             bool(r["summary"].get("reached_goal") and any(r["summary"]["reached_goal"]))
             for r in runs.values()

@@ -83,6 +83,7 @@ def test_route_counts_say_in_how_many_seeds_each_route_reached_the_goal():
         2: run(["below", "did not pass"], [False, False]),  # a route taken, but not to the goal
     }
     assert route_seed_counts(runs) == {"above": 2, "below": 1}
+    assert route_seed_counts(runs, together=True) == {"above": 1, "above + below": 1, "none": 1}
     assert route_seed_counts({0: {"summary": {"routes": None, "reached_goal": None}}}) is None
 
 
@@ -137,6 +138,10 @@ def test_compare_runs_every_method_and_aggregates(tmp_path):
         ]
         assert routes[row["method"]][0] == f"{sum(reached)}/2" == f"{row['seeds_with_success']}/2"
         assert isinstance(row["successful_routes"], dict)
+        assert sum(row["successful_route_sets"].values()) == 2, "every seed has one set of route classes"
+        assert routes[row["method"]][2] == ", ".join(
+            f"{k} ({n}/2)" for k, n in row["successful_route_sets"].items()
+        )
 
     assert payload["benchmark"] == "compare" and payload["env"] == "point"
     assert payload["commit"] and payload["command"].startswith("python benchmarks/compare.py --seeds 2")
