@@ -638,7 +638,10 @@ def aggregate(
         json_rows,
         commit=None if commits == ["unknown"] else ", ".join(commits),
         env=env,
-        command=" ".join(["python benchmarks/compare.py", *(argv or [])]),
+        # the runs' command lines (a --table-only refresh keeps them, and says its own apart)
+        command=(record.get("commands") or [command_line(argv)])[-1],
+        commands=record.get("commands") or [command_line(argv)],
+        table_command=command_line(argv),
         interval="table: mean over seeds, 95% percentile bootstrap of the mean; curve: median over seeds",
         tests=tests,
         figure_seed=seed,
@@ -702,21 +705,29 @@ def main(argv: list[str] | None = None) -> None:
         report = run_or_exit(
             lambda: run_specs(args.env, args.seeds, args.methods, budgets, out_dir, task_options), args, ROOT
         )
-        record_jobs(out_dir, report)
+        record_jobs(out_dir, report, command_line(argv))
         exit_on_failed_runs(report, lambda: aggregate(out_dir, args.env, args.figure_seed, argv))
     aggregate(out_dir, args.env, args.figure_seed, argv)
 
 
-def record_jobs(out_dir: Path, report: StudyReport) -> None:
-    """Remember the most runs that ran at once and on how many nodes (their wall times depend on it)."""
+def record_jobs(out_dir: Path, report: StudyReport, command: str) -> None:
+    """Remember the most runs that ran at once and on how many nodes (their wall times depend on it), and
+    every command line that ran them (a comparison resumed with other flags has several)."""
     path = out_dir / "jobs.json"
     previous = json.loads(path.read_text()) if path.exists() else {}
     out_dir.mkdir(parents=True, exist_ok=True)
+    commands = previous.get("commands", [])
     record = {
         "jobs": max(previous.get("jobs", 1), report.most_at_once),
         "nodes": max(previous.get("nodes", 1), report.backend["nodes"]),
+        "commands": commands + ([command] if command not in commands else []),
     }
     path.write_text(json.dumps(record) + "\n")
+
+
+def command_line(argv: list[str] | None) -> str:
+    """How this comparison was called, as a command to run from the repository root."""
+    return " ".join(["python benchmarks/compare.py", *(argv or [])])
 
 
 if __name__ == "__main__":

@@ -198,3 +198,11 @@ def test_compare_runs_every_method_and_aggregates(tmp_path):
     table = run_compare("--table-only", "--out-dir", str(out))
     assert table.returncode == 0, table.stderr[-3000:]
     assert list(table_cells(out)) == ["HTSE", "DvD-PPO", "QD-PPO"]
+    refreshed = json.loads((out / "compare.json").read_text())
+    assert refreshed["command"].startswith("python benchmarks/compare.py --seeds 3 --methods DvD-PPO")
+    assert [c.split(" --out-dir")[0] for c in refreshed["commands"]] == [
+        "python benchmarks/compare.py --seeds 2 --jobs 2",
+        "python benchmarks/compare.py --seeds 2",
+        "python benchmarks/compare.py --seeds 3 --methods DvD-PPO",
+    ], "every command line that ran runs, in order; a table refresh is not one of them"
+    assert refreshed["table_command"].startswith("python benchmarks/compare.py --table-only")
