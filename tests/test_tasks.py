@@ -261,7 +261,9 @@ def test_own_env_example_runs_htse_on_point_maze(tmp_path):
 def test_the_equal_tuning_picks_reach_the_baselines_configs():
     """``benchmarks/results/tuning_<env>/choice.md``'s picks are what the baseline recipes run."""
     from torchrl_htse.baselines.dvd import DvDConfig
+    from torchrl_htse.baselines.qd import QDConfig
 
     assert DvDConfig.for_task("maze").gae_lambda == 1.0
     assert DvDConfig.for_task("intersection").gae_lambda == 1.0
+    assert QDConfig.for_task("intersection").gae_lambda == 0.95
     assert HTSEConfig.for_task("intersection").gae_lambda == 0.95, "the tasks' entries are per method"

@@ -234,6 +234,9 @@ INTERSECTION = Task(
         # equal tuning on seeds 100-101 (benchmarks/results/tuning_intersection/dvd_intersection): success 0.6
         # with either lambda; 1.0 has the higher median return (-76.0 against -87.6; no archive, no QD-score)
         "dvd": {"gae_lambda": 1.0},
+        # equal tuning (benchmarks/results/tuning_intersection/qd_intersection): success 0.25 with 0.95,
+        # 0.20 with 1.0; 0.95 is PPO's default, written out so that the pick stays what the recipe runs
+        "qd": {"gae_lambda": 0.95},
     },
     description="an ego car crosses an intersection with crossing traffic on SUMO (80 steps of 0.3 s)",
 )
