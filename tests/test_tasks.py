@@ -266,4 +266,5 @@ def test_the_equal_tuning_picks_reach_the_baselines_configs():
     assert DvDConfig.for_task("maze").gae_lambda == 1.0
     assert DvDConfig.for_task("intersection").gae_lambda == 1.0
     assert QDConfig.for_task("intersection").gae_lambda == 0.95
+    assert QDConfig.for_task("maze").gae_lambda == 0.95 and QDConfig.for_task("point").gae_lambda == 1.0
     assert HTSEConfig.for_task("intersection").gae_lambda == 0.95, "the tasks' entries are per method"

@@ -152,6 +152,9 @@ MAZE = navigation_task(
         # equal tuning on seeds 100-101 (benchmarks/results/tuning_maze/dvd_maze): no agent at the goal at the
         # end with either lambda; 1.0 has the higher QD-score (40,139 against 34,618)
         "dvd": {"gae_lambda": 1.0},
+        # equal tuning (benchmarks/results/tuning_maze/qd_maze): 0.95 put 4 agents at the goal in seed 100 (0 in
+        # 101), 1.0 none in either; 0.95 is PPO's default, written out so that the pick stays what the recipe runs
+        "qd": {"gae_lambda": 0.95},
     },
     description="a point mass passes three walls, each with several gaps, to a goal (400 steps)",
 )
