@@ -224,8 +224,8 @@ class Task:
             >>> from torchrl_htse.tasks import get_task
             >>> get_task("point").defaults_for("htse")["gae_lambda"]
             1.0
-            >>> get_task("maze").defaults_for("qd")  # MAZE's "population" entry: every method's
-            {'max_action_scale': 1.5, 'steps_per_iteration': 100, 'iterations': 1200, 'eval_interval': 25, 'checkpoint_interval': 25}
+            >>> get_task("maze").defaults_for("qd")  # MAZE's "population" entry (every method's) and QD-PPO's own
+            {'max_action_scale': 1.5, 'steps_per_iteration': 100, 'iterations': 1200, 'eval_interval': 25, 'checkpoint_interval': 25, 'gae_lambda': 0.95}
             >>> get_task("point").defaults_for("dvd")["gae_lambda"]  # picked by DvD-PPO's own tuning sweep
             1.0
         """
