@@ -161,7 +161,7 @@ def aggregate(out_dir: Path, env: str) -> dict[str, dict[str, Any]]:
             continue
         rows = sweep.aggregate(folder, "success_rate")
         choices[method] = {"picked": pick(rows)["cell"], "rows": rows}
-        commits |= set((sweep.runs_commit(folder, rows) or "").split(", ")) - {""}
+        commits |= sweep.run_commits(folder, rows)
     if not choices:
         raise RuntimeError(f"no finished run under {out_dir}")
     (out_dir / "choice.md").write_text(choice_table(choices, env))

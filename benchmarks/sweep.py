@@ -187,19 +187,25 @@ def aggregate(out_dir: Path, rank_by: str) -> list[dict[str, Any]]:
     rows.sort(key=lambda r: -r["metrics"].get(rank_by, {"mean": -math.inf})["mean"])
     (out_dir / "sweep.md").write_text(markdown_table(rows, rank_by))
     print(f"wrote {out_dir / 'sweep.md'}")
-    write_results(out_dir / "sweep.json", "sweep", rows, commit=runs_commit(out_dir, rows), rank_by=rank_by)
+    write_results(
+        out_dir / "sweep.json",
+        "sweep",
+        rows,
+        commit=", ".join(sorted(run_commits(out_dir, rows))) or None,
+        rank_by=rank_by,
+    )
     return rows
 
 
-def runs_commit(out_dir: Path, rows: list[dict[str, Any]]) -> str | None:
-    """The commits of the code that made the rows' runs, as their ``summary.json`` say (``"a, b"`` if several);
-    None if none says (the table's own commit is then recorded)."""
-    commits = {
-        str(json.loads((out_dir / run / "summary.json").read_text()).get("commit", "unknown"))
+def run_commits(out_dir: Path, rows: list[dict[str, Any]]) -> set[str]:
+    """The commits of the code that made the rows' runs, as their ``summary.json`` say (runs from before
+    summaries recorded it are left out)."""
+    return {
+        str(commit)
         for row in rows
         for run in row["runs"]
+        if (commit := json.loads((out_dir / run / "summary.json").read_text()).get("commit")) is not None
     }
-    return None if commits <= {"unknown"} else ", ".join(sorted(commits - {"unknown"}))
 
 
 def parse_args(argv: list[str]) -> tuple[argparse.Namespace, list[str]]:
