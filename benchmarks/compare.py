@@ -632,15 +632,16 @@ def aggregate(
     commits = sorted(
         {str(r["summary"].get("commit", "unknown")) for runs in results.values() for r in runs.values()}
     )
+    # the runs' command lines (a --table-only refresh keeps them, and says its own apart)
+    run_commands = record.get("commands") or [command_line(argv)]
     write_results(
         out_dir / "compare.json",
         "compare",
         json_rows,
         commit=None if commits == ["unknown"] else ", ".join(commits),
         env=env,
-        # the runs' command lines (a --table-only refresh keeps them, and says its own apart)
-        command=(record.get("commands") or [command_line(argv)])[-1],
-        commands=record.get("commands") or [command_line(argv)],
+        command=run_commands[-1],
+        commands=run_commands,
         table_command=command_line(argv),
         interval="table: mean over seeds, 95% percentile bootstrap of the mean; curve: median over seeds",
         tests=tests,
