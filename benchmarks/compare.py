@@ -365,6 +365,16 @@ def route_seed_counts(runs: dict[int, dict[str, Any]], *, together: bool = False
     return dict(sorted(counts.items(), key=lambda item: (-item[1], item[0])))
 
 
+def markdown_cell(text: str) -> str:
+    r"""``text`` made safe for one cell of a Markdown table: a ``|`` in it (MAZE's route labels) is escaped.
+
+    Examples:
+        >>> print(markdown_cell("wall 1: gap 3 of 3 | wall 2: gap 2 of 2"))
+        wall 1: gap 3 of 3 \| wall 2: gap 2 of 2
+    """
+    return text.replace("|", "\\|")
+
+
 def routes_table(rows: list[dict[str, Any]]) -> str:
     """Per method, the route classes among successful agents and in how many seeds each appears."""
     lines = [
@@ -379,7 +389,9 @@ def routes_table(rows: list[dict[str, Any]]) -> str:
         seeds = len(row["seeds"])
         shown = ", ".join(f"{route} ({n}/{seeds})" for route, n in counts.items()) or "none"
         together = ", ".join(f"{routes} ({n}/{seeds})" for routes, n in row["successful_route_sets"].items())
-        lines.append(f"| {row['method']} | {reached}/{seeds} | {shown} | {together} |")
+        lines.append(
+            f"| {row['method']} | {reached}/{seeds} | {markdown_cell(shown)} | {markdown_cell(together)} |"
+        )
     return "\n".join(lines) + "\n" if len(lines) > 2 else ""
 
 

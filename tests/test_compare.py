@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -43,6 +44,7 @@ from compare import (  # noqa: E402
     markdown_table,
     permutation_test,
     route_seed_counts,
+    routes_table,
     table_rows,
 )
 
@@ -85,6 +87,21 @@ def test_route_counts_say_in_how_many_seeds_each_route_reached_the_goal():
     assert route_seed_counts(runs) == {"above": 2, "below": 1}
     assert route_seed_counts(runs, together=True) == {"above": 1, "above + below": 1, "none": 1}
     assert route_seed_counts({0: {"summary": {"routes": None, "reached_goal": None}}}) is None
+
+
+def test_routes_table_keeps_its_four_columns_when_a_route_label_holds_a_pipe():
+    maze_route = "wall 1: gap 3 of 3 | wall 2: gap 2 of 2 | wall 3: gap 2 of 2"
+    row = {
+        "method": "HTSE",
+        "seeds": [0, 1],
+        "seeds_with_success": 2,
+        "successful_routes": {maze_route: 2},
+        "successful_route_sets": {maze_route: 2},
+    }
+    line = routes_table([row]).splitlines()[-1]
+    cells = re.split(r"(?<!\\)\|", line)[1:-1]
+    assert len(cells) == 4, line
+    assert cells[2].strip() == maze_route.replace("|", "\\|") + " (2/2)"
 
 
 def test_permutation_test_is_exact_on_small_samples_and_finds_a_clear_difference():
