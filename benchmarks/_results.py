@@ -53,6 +53,16 @@ def write_results(path: Path, benchmark: str, rows: Any, **settings: Any) -> Pat
     return path
 
 
+def markdown_cell(text: str) -> str:
+    r"""``text`` made safe for one cell of a Markdown table: a ``|`` in it (MAZE's route labels) is escaped.
+
+    Examples:
+        >>> print(markdown_cell("wall 1: gap 3 of 3 | wall 2: gap 2 of 2"))
+        wall 1: gap 3 of 3 \| wall 2: gap 2 of 2
+    """
+    return text.replace("|", "\\|")
+
+
 def _cell(value: Any) -> str:
     if isinstance(value, bool) or value is None:
         return "-" if value is None else str(value).lower()
@@ -66,7 +76,7 @@ def _cell(value: Any) -> str:
         return f"{value:,}" if abs(value) >= 10000 else str(value)
     if isinstance(value, dict | list):
         return json.dumps(value, separators=(", ", ": "))
-    return str(value).replace("|", "\\|")
+    return markdown_cell(str(value))
 
 
 def _tables(payload: Any, prefix: str = "") -> list[tuple[str, list[dict[str, Any]]]]:

@@ -60,7 +60,7 @@ import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _results import write_results
+from _results import markdown_cell, write_results
 from _study_cli import exit_on_failed_runs, run_or_exit
 
 from torchrl_htse.htse import HTSEConfig
@@ -363,16 +363,6 @@ def route_seed_counts(runs: dict[int, dict[str, Any]], *, together: bool = False
         for route in [" + ".join(routes) or "none"] if together else routes:
             counts[route] = counts.get(route, 0) + 1
     return dict(sorted(counts.items(), key=lambda item: (-item[1], item[0])))
-
-
-def markdown_cell(text: str) -> str:
-    r"""``text`` made safe for one cell of a Markdown table: a ``|`` in it (MAZE's route labels) is escaped.
-
-    Examples:
-        >>> print(markdown_cell("wall 1: gap 3 of 3 | wall 2: gap 2 of 2"))
-        wall 1: gap 3 of 3 \| wall 2: gap 2 of 2
-    """
-    return text.replace("|", "\\|")
 
 
 def routes_table(rows: list[dict[str, Any]]) -> str:
