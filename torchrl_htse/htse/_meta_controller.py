@@ -133,6 +133,8 @@ class SelectionEvent:
     restored: dict[int, list[int]] = field(default_factory=dict)
     #: elitist selection: the returns of the earlier kept agents that were candidates too
     elite_returns: list[float] = field(default_factory=list)
+    #: a final recall (:meth:`MetaController.recall`): nothing mutated, earlier kept agents brought back
+    recall: bool = False
 
     def to_dict(self) -> dict[str, Any]:
         out = asdict(self)
@@ -353,6 +355,7 @@ class MetaController:
             new_z={agent: z.tolist() for agent, z in zip(mutated, new_z)},
             restored={s: [e.iteration, e.slot] for s, e in restored.items()},
             elite_returns=[e.ret for e in elites],
+            recall=not mutate,
         )
         self.events.append(event)
         return event
