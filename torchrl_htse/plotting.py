@@ -5,8 +5,10 @@ Uses matplotlib's object API with the non-interactive Agg backend, so figures re
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+import itertools
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
+from typing import Any
 
 import matplotlib
 
@@ -337,3 +339,117 @@ def plot_population_snapshots(
         ax.set_title(name)
     axes[0][-1].legend(fontsize=6, loc="best")
     return fig
+
+
+def _interval_edges(ends: Sequence[int]) -> list[float]:
+    """Edges of the cells ending at the sorted iterations ``ends``: each from the one before (the first from 0).
+
+    Examples:
+        >>> _interval_edges([10, 20, 25]), _interval_edges([0])
+        ([0, 10, 20, 25], [-1, 0])
+    """
+    first = 0 if ends[0] > 0 else ends[0] - 1
+    return [first, *ends]
+
+
+def plot_timeline(
+    rows: Sequence[Mapping[str, Any]],
+    *,
+    selections: Sequence[int] = (),
+    title: str | None = None,
+    ax: Axes | None = None,
+) -> Figure:
+    """Every agent slot over training: a cell per evaluation coloured by route class, success as a dot.
+
+    The cells are the trained population (``eval`` rows), each from the evaluation before to its own, so a
+    selection (a dashed vertical line) follows the cell that it saw. The population right after a selection
+    (``post`` and ``recall`` rows) is a diamond just after the line (a star where the agent reaches the goal).
+    Rows without a route class are grey.
+
+    Args:
+        rows: the rows of a run's ``timeline.csv`` (``iteration``, ``phase``, ``agent``, ``success``,
+            ``route``), e.g. as :func:`torchrl_htse.experiment._timeline.read_timeline` reads them.
+
+    Keyword Args:
+        selections: the iterations of the selections.
+        title: axes title.
+        ax: axes to draw on (a new figure when omitted).
+
+    Examples:
+        >>> rows = [{"iteration": i, "phase": "eval", "agent": a, "success": i == 20 and a == 0,
+        ...          "route": "above" if a == 0 else "below"} for i in (10, 20) for a in (0, 1)]
+        >>> rows.append({"iteration": 20, "phase": "post", "agent": 1, "success": False, "route": None})
+        >>> fig = plot_timeline(rows, selections=[20])
+        >>> [t.get_text() for t in fig.axes[0].get_legend().get_texts()][:3]
+        ['above', 'below', 'no route class']
+        >>> plt.close(fig)
+    """
+    from matplotlib.colors import BoundaryNorm, ListedColormap
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
+    from matplotlib.ticker import MaxNLocator
+
+    trained = [r for r in rows if r["phase"] == "eval"]
+    if not trained:
+        raise ValueError("rows must hold at least one row of phase 'eval' (the trained population)")
+    after = [r for r in rows if r["phase"] != "eval"]
+    iterations = sorted({int(r["iteration"]) for r in trained})
+    agents = sorted({int(r["agent"]) for r in rows})
+    present = dict.fromkeys(r["route"] for r in rows)  # in order of appearance
+    routes = [n for n in present if n is not None] + ([None] if None in present else [])
+    names = ["no route class" if n is None else n for n in routes]
+    colors = [
+        plt.get_cmap("tab20")(k % 20) if n is not None else (0.75, 0.75, 0.75, 1.0)
+        for k, n in enumerate(routes)
+    ]
+    colour_of = {n: k for k, n in enumerate(routes)}
+    cells = torch.full((len(agents), len(iterations)), -1.0)  # -1: not evaluated (transparent)
+    for r in trained:
+        cells[agents.index(int(r["agent"])), iterations.index(int(r["iteration"]))] = colour_of[r["route"]]
+    if ax is None:
+        _, ax = plt.subplots(figsize=(min(16.0, 5.0 + 0.06 * len(iterations)), 1.2 + 0.35 * len(agents)))
+    edges = _interval_edges(iterations)
+    ax.pcolormesh(
+        edges,
+        [a - 0.5 for a in range(len(agents) + 1)],
+        cells.numpy(),
+        cmap=ListedColormap([(1.0, 1.0, 1.0, 0.0), *colors]),
+        norm=BoundaryNorm([k - 0.5 for k in range(-1, len(names) + 1)], len(names) + 1),
+    )
+    goal = [r for r in trained if r["success"]]
+    centres = {end: (start + end) / 2 for start, end in itertools.pairwise(edges)}
+    ax.scatter(
+        [centres[r["iteration"]] for r in goal],
+        [agents.index(int(r["agent"])) for r in goal],
+        s=8,
+        color="black",
+    )
+    offset = 0.2 * min(end - start for start, end in itertools.pairwise(edges))
+    for r in after:
+        ax.scatter(
+            r["iteration"] + offset,
+            agents.index(int(r["agent"])),
+            marker="*" if r["success"] else "D",
+            s=40 if r["success"] else 16,
+            color=colors[colour_of[r["route"]]],
+            edgecolors="black",
+            linewidths=0.5,
+            zorder=3,
+        )
+    for iteration in selections:
+        ax.axvline(iteration, color="black", linestyle="--", linewidth=0.6, alpha=0.5)
+    right = max([edges[-1], *(r["iteration"] + 2 * offset for r in after)])
+    ax.set_xlim(edges[0], right)
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+    ax.set_yticks(range(len(agents)), [f"agent {a}" for a in agents], fontsize=7)
+    ax.invert_yaxis()
+    ax.set_xlabel("iteration")
+    handles = [Patch(color=c) for c in colors] + [
+        Line2D([], [], marker="o", color="black", linestyle="", markersize=3),
+        Line2D([], [], marker="D", color="white", markeredgecolor="black", linestyle="", markersize=4),
+        Line2D([], [], color="black", linestyle="--", linewidth=0.6),
+    ]
+    labels = [*names, "at the goal", "after a selection (star: at the goal)", "selection"]
+    ax.legend(handles, labels, fontsize=6, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0)
+    ax.set_title(title or "agents over training (colour: route class)")
+    return ax.figure
