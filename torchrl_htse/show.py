@@ -5,6 +5,7 @@
     python -m torchrl_htse.show runs/htse_point-<time> --iteration 350 # the agents of an earlier evaluation
     python -m torchrl_htse.show zoo.pt --video --agents 0 3            # a zoo file, two agents
     python -m torchrl_htse.show --compare runs/htse_point-<a> runs/dvd_ppo_point-<b>
+    python -m torchrl_htse.show runs/htse_point-<time> --timeline      # every agent at every evaluation
 
 The agents are replayed deterministically on the run's evaluation seed (:meth:`Zoo.evaluate
 <torchrl_htse.zoo.Zoo.evaluate>`), so the table and the pictures show the policies as they are in the zoo,
@@ -46,13 +47,23 @@ import torch
 
 from torchrl_htse.experiment import Evaluation
 from torchrl_htse.experiment._rundir import read_json
+from torchrl_htse.experiment._timeline import TIMELINE, format_changes, read_timeline, timeline_summary
 from torchrl_htse.objectives import trajectory_distance
-from torchrl_htse.plotting import plot_best_trajectories, plot_reward_curves, save_figure
+from torchrl_htse.plotting import plot_best_trajectories, plot_reward_curves, plot_timeline, save_figure
 from torchrl_htse.tasks import Task
 from torchrl_htse.video import episode_video, write_video
 from torchrl_htse.zoo import Zoo, export_run, load_population
 
-__all__ = ["Shown", "agent_table", "format_table", "load_curves", "show", "show_compare"]
+__all__ = [
+    "Shown",
+    "agent_table",
+    "format_table",
+    "load_curves",
+    "retention_line",
+    "show",
+    "show_compare",
+    "show_timeline",
+]
 
 
 @dataclass
@@ -319,6 +330,65 @@ def show_compare(
     return path
 
 
+def _selection_iterations(run_dir: Path) -> list[int]:
+    path = run_dir / "selections.json"
+    return sorted({int(e["iteration"]) for e in read_json(path)}) if path.exists() else []
+
+
+def retention_line(summary: dict[str, Any]) -> str:
+    """The trained population's routes and goal in a line, from :func:`timeline_summary`.
+
+    Examples:
+        >>> retention_line({"successful_route_classes_ever": 3, "successful_route_classes_final": 1,
+        ...     "retention": 1 / 3, "evaluations": 30, "evaluations_with_success": 12})
+        'successful route classes: 3 ever, 1 at the end (retention 0.33); an agent at the goal at 12 of 30 evaluations'
+    """
+    parts = []
+    if summary["successful_route_classes_ever"] is not None:
+        retention = summary["retention"]
+        parts.append(
+            f"successful route classes: {summary['successful_route_classes_ever']} ever, "
+            f"{summary['successful_route_classes_final']} at the end"
+            + ("" if retention is None else f" (retention {retention:.2f})")
+        )
+    if summary["evaluations_with_success"] is not None:
+        parts.append(
+            f"an agent at the goal at {summary['evaluations_with_success']} of {summary['evaluations']} evaluations"
+        )
+    return "; ".join(parts) or f"{summary['evaluations']} evaluations (the task has no success test)"
+
+
+def show_timeline(run_dir: str | Path, *, out: str | Path | None = None, quiet: bool = False) -> Path:
+    """``timeline.png`` of a run from its ``timeline.csv`` (:func:`~torchrl_htse.plotting.plot_timeline`, the
+    selections from ``selections.json``); prints the trained population's retention and, per agent slot, the
+    evaluations where its route, success or agent changed. Default ``out``: ``RUN_DIR/show/``.
+
+    Examples:
+        >>> import tempfile
+        >>> from torchrl_htse.experiment._timeline import append_rows
+        >>> run = Path(tempfile.mkdtemp())
+        >>> append_rows(run / "timeline.csv", [{"iteration": i, "phase": "eval", "agent": 0, "return": -1.0,
+        ...     "success": i > 10, "route": "above", "born": 0, "origin": "initial"} for i in (10, 20)])
+        >>> show_timeline(run, quiet=True).name
+        'timeline.png'
+    """
+    run_dir = Path(run_dir)
+    path = run_dir / TIMELINE
+    if not path.exists():
+        raise ValueError(f"{run_dir} has no {TIMELINE} (runs write it at every evaluation)")
+    rows = read_timeline(path)
+    if not rows:
+        raise ValueError(f"{path} holds no rows yet")
+    out = Path(out) if out is not None else run_dir / "show"
+    figure = plot_timeline(rows, selections=_selection_iterations(run_dir), title=run_dir.name)
+    written = save_figure(figure, out / "timeline.png")
+    if not quiet:
+        print(f"{run_dir}: {retention_line(timeline_summary(rows))}")
+        print(format_changes(rows))
+        print(f"wrote {written}")
+    return written
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(prog="python -m torchrl_htse.show", description=__doc__.splitlines()[0])
     parser.add_argument("source", type=Path, nargs="?", help="a run directory or a zoo file")
@@ -334,6 +404,11 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--format", choices=("gif", "mp4"), default="gif", help="video file type")
     parser.add_argument("--max-frames", type=int, default=120, help="the most frames of the video")
     parser.add_argument("--size", type=int, default=200, help="pixels per agent panel")
+    parser.add_argument(
+        "--timeline",
+        action="store_true",
+        help="only the timeline: every agent at every evaluation, from the run's timeline.csv",
+    )
     args = parser.parse_args(argv)
     if (args.source is None) == (args.compare is None):
         parser.error("give either SOURCE or --compare RUN_A RUN_B")
@@ -341,6 +416,8 @@ def main(argv: list[str] | None = None) -> None:
     try:
         if args.compare is not None:
             show_compare(*args.compare, out=args.out)
+        elif args.timeline:
+            show_timeline(args.source, out=args.out)
         else:
             show(
                 args.source,
