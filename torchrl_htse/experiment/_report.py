@@ -15,6 +15,7 @@ from torchrl_htse.plotting import (
     plot_best_trajectories,
     plot_population_snapshots,
     plot_reward_curves,
+    plot_timeline,
     save_figure,
 )
 from torchrl_htse.tasks import Task
@@ -22,6 +23,16 @@ from torchrl_htse.tasks import Task
 from ._evaluation import Evaluation, evaluate_population
 from ._run import RecipeRun
 from ._selection import SelectionRecord
+from ._timeline import (
+    TIMELINE,
+    CodeBook,
+    Lineage,
+    append_rows,
+    drop_rows_after,
+    read_timeline,
+    timeline_rows,
+    timeline_summary,
+)
 
 #: The folder under ``checkpoints/`` where :meth:`PopulationReport.evaluate` keeps the agents it evaluated.
 AGENTS_DIR = "agents"
@@ -48,10 +59,14 @@ class PopulationReport:
       ``eval/``, and each agent's return), the progress bar's median return and route count;
     * :meth:`record_selection`: ``selections.json`` (every event so far) and a ``selections.csv`` row,
       with a snapshot of the population's trajectories just before the selection;
-    * :meth:`finish`: final evaluation, the figures and ``summary.json``; :meth:`write_zoo`: the final agents
-      as ``zoo.pt``. Every task gets the reward
-      curves with mutations, and the best 5 trajectories and the population before the last two selections
-      (drawn on the task's layout where it has one, :attr:`~torchrl_htse.tasks.Task.draw`); a task with
+    * every evaluation also appends to ``timeline.csv`` a row per agent (``eval`` for the trained population,
+      ``post`` after a selection, ``recall`` after a final recall) with each slot's lineage through the
+      selections (:mod:`torchrl_htse.experiment._timeline`);
+    * :meth:`finish`: final evaluation, the figures and ``summary.json``, with the trained population's
+      successful route classes ever and at the end (:func:`~torchrl_htse.experiment._timeline.timeline_summary`);
+      :meth:`write_zoo`: the final agents as ``zoo.pt``. Every task gets the reward curves with mutations,
+      the timeline (``timeline.png``), and the best 5 trajectories and the population before the last two
+      selections (drawn on the task's layout where it has one, :attr:`~torchrl_htse.tasks.Task.draw`); a task with
       figures of its own (:attr:`~torchrl_htse.tasks.Task.figures`, e.g. the intersection's speeds and
       driving styles, paper Fig. 3c and 5) draws those instead.
 
@@ -86,7 +101,12 @@ class PopulationReport:
         self.mutations: list[tuple[int, list[int]]] = []
         self.started = time.perf_counter()
         self.final: Evaluation | None = None  #: the final evaluation, once :meth:`finish` has run
-        self._before: tuple[int, Evaluation, dict[str, Any]] | None = None  # this iteration's pre-selection
+        self.lineage = Lineage()  #: every slot's origin through the selections so far
+        self.code_ids = CodeBook()  #: ids of the codes seen at evaluations (the timeline's ``z``)
+        # this iteration's pre-selection: iteration, evaluation, agents and lineage
+        self._before: tuple[int, Evaluation, dict[str, Any], Lineage] | None = None
+        self._post_phase = "post"  # the phase of the evaluation after this iteration's selection
+        self._timeline_checked = False  # rows left from an earlier process at or after this one's are dropped
 
     def evaluate(self, iteration: int, collector, *, force: bool = False) -> Evaluation | None:
         """Evaluate and log when ``iteration`` is due (or ``force``); returns the evaluation or None.
@@ -97,6 +117,7 @@ class PopulationReport:
         """
         cfg = self.run.cfg
         before, self._before = self._before, None
+        post_phase, self._post_phase = self._post_phase, "post"
         if not (force or iteration % cfg.eval_interval == 0 or iteration == cfg.iterations):
             return None
         with self.run.timed("evaluate"):
@@ -106,6 +127,11 @@ class PopulationReport:
             self.iterations.append(iteration)
             self.returns.append(evaluation.returns)
             self.keep_agents(iteration, collector, policy=policy)
+        if selected:
+            trained = self._timeline_rows(iteration, "eval", evaluation, before[3], before[2]["codes"])
+            self.log_timeline(iteration, trained + self._timeline_rows(iteration, post_phase, after))
+        else:
+            self.log_timeline(iteration, self._timeline_rows(iteration, "eval", evaluation))
         row = {f"eval/{k}": v for k, v in evaluation.metrics.items()}
         row.update({f"eval/return_agent{i}": r for i, r in enumerate(evaluation.returns.tolist())})
         row.update(
@@ -123,6 +149,31 @@ class PopulationReport:
             shown["routes"] = m["routes_successful"]
         self.run.set_postfix(**shown)
         return evaluation
+
+    def _timeline_rows(
+        self,
+        iteration: int,
+        phase: str,
+        evaluation: Evaluation,
+        lineage: Lineage | None = None,
+        codes: torch.Tensor | None = None,
+    ) -> list[dict[str, Any]]:
+        """The timeline rows of ``evaluation``: with ``lineage`` and ``codes`` as given, else as they are now."""
+        if codes is None and self.codes is not None:
+            codes = self.codes()
+        z_ids = None if codes is None else self.code_ids.ids(codes)
+        return timeline_rows(
+            iteration, phase, evaluation, self.lineage if lineage is None else lineage, z_ids
+        )
+
+    def log_timeline(self, iteration: int, rows: list[dict[str, Any]]) -> None:
+        """Append ``rows`` to ``timeline.csv``; the first time in a process, rows an earlier one logged at or
+        after ``iteration`` are dropped first (a run resumed from before them evaluates them again)."""
+        path = self.run.path / TIMELINE
+        if not self._timeline_checked:
+            drop_rows_after(path, iteration - 1)
+            self._timeline_checked = True
+        append_rows(path, rows)
 
     def keep_agents(self, iteration: int, collector, *, policy: dict[str, Any] | None = None) -> Path:
         """Write the agents' weights (and codes) as ``checkpoints/agents/<iteration>.pt`` (see :func:`kept_agents`):
@@ -144,7 +195,7 @@ class PopulationReport:
             "lengths": evaluation.lengths,
             "mutated": [],
         }
-        self._before = (iteration, evaluation, self._agents_now(collector))
+        self._before = (iteration, evaluation, self._agents_now(collector), self.lineage.copy())
         return evaluation
 
     def record_selection(
@@ -153,10 +204,13 @@ class PopulationReport:
         """Log one selection: every event so far to ``selections.json``, a row to ``selections.csv``.
 
         The row holds ``select/kept``, ``select/mutated``, the event's own ``scalars`` and, from the
-        evaluation ``before`` it, the task's own metrics (e.g. the intersection's driving styles).
+        evaluation ``before`` it, the task's own metrics (e.g. the intersection's driving styles). The slots'
+        lineage follows the event; an event with ``recall = True`` makes the next evaluation's rows ``recall``.
         """
         iteration, mutated = event.iteration, list(event.mutated)
         self.mutations.append((iteration, mutated))
+        self.lineage.apply(event)
+        self._post_phase = "recall" if getattr(event, "recall", False) else "post"
         if iteration in self.snapshots:
             self.snapshots[iteration]["mutated"] = mutated
         self.run.write_json("selections.json", [e.to_dict() for e in events])
@@ -171,13 +225,21 @@ class PopulationReport:
             "returns": self.returns,
             "snapshots": self.snapshots,
             "mutations": self.mutations,
+            "lineage": self.lineage.state_dict(),
+            "codes": self.code_ids.codes,
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restore what :meth:`state_dict` saved; the timeline rows of evaluations after it are dropped."""
         self.iterations = list(state["iterations"])
         self.returns = list(state["returns"])
         self.snapshots = dict(state["snapshots"])
         self.mutations = [tuple(m) for m in state["mutations"]]
+        # checkpoints older than the timeline hold no lineage: their slots start again as initial
+        self.lineage = Lineage.from_state(state.get("lineage", {}))
+        self.code_ids = CodeBook(state.get("codes"))
+        drop_rows_after(self.run.path / TIMELINE, self.iterations[-1] if self.iterations else 0)
+        self._timeline_checked = True
 
     def finish(self, collector, **extra: Any) -> dict[str, Any]:
         """Final evaluation, figures and ``summary.json``; returns the summary."""
@@ -193,6 +255,10 @@ class PopulationReport:
                 ),
                 self.run.figure_path("reward_curves.png"),
             )
+        path = self.run.path / TIMELINE
+        timeline = read_timeline(path) if path.exists() else []
+        if timeline:
+            self._timeline_figure(timeline)
         if self.task.figures is not None:
             self.task.figures(final, self.snapshots, self.run.figure_path)
         else:
@@ -209,6 +275,7 @@ class PopulationReport:
             "seconds": self.run.timings(),
             "run_dir": str(self.run.path),
             "commit": source_commit(),  # the code that finished the run (a resumed run may have started earlier)
+            **timeline_summary(timeline),  # the trained population's routes: ever found and still held
             **extra,
         }
         self.run.write_json("summary.json", summary)
@@ -244,6 +311,12 @@ class PopulationReport:
             iteration=self.iterations[-1] if self.iterations else None,
             task_options=self.run.cfg.task_options,
         )
+
+    def _timeline_figure(self, rows: list[dict[str, Any]]) -> Path:
+        """``figures/timeline.png``: the timeline's ``rows``, with the selections."""
+        selections = sorted({iteration for iteration, _ in self.mutations})
+        figure = plot_timeline(rows, selections=selections, title=f"{self.task.name}: agents over training")
+        return save_figure(figure, self.run.figure_path("timeline.png"))
 
     def _trajectory_figures(self, final: Evaluation) -> None:
         background = self.task.draw
