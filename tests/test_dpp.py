@@ -165,6 +165,15 @@ def _batched_greedy(kernel: torch.Tensor, k: int, eps: float) -> tuple[list[int]
     return picks[0].tolist(), gains[0]
 
 
+def _numpy_loop(kernel: torch.Tensor, k: int, eps: float) -> tuple[list[int], torch.Tensor]:
+    """The NumPy loop of the one-kernel CPU path, padded as the batched loop pads: ``-1`` and gain 1."""
+    from torchrl_htse.dpp._greedy import greedy_numpy
+
+    picks, gains = greedy_numpy(kernel.numpy(), k, eps)
+    pad = k - len(picks)
+    return picks + [-1] * pad, torch.tensor(gains + [1.0] * pad, dtype=kernel.dtype)
+
+
 def _tie_kernel(dtype: torch.dtype) -> torch.Tensor:
     """Duplicated items and equal diagonal entries: exact ties at every step."""
     base = torch.tensor([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 2.0], [0.0, 1.0, 0.0]], dtype=dtype)
@@ -174,8 +183,6 @@ def _tie_kernel(dtype: torch.dtype) -> torch.Tensor:
 
 @pytest.mark.parametrize("dtype", [torch.float32, F64])
 def test_single_kernel_path_equals_the_batched_loop_and_the_reference(dtype: torch.dtype) -> None:
-    from torchrl_htse.dpp._greedy import greedy_single
-
     cases = [
         (random_kernel(n, rank, seed=seed, dtype=dtype), k)
         for seed in range(6)
@@ -186,9 +193,9 @@ def test_single_kernel_path_equals_the_batched_loop_and_the_reference(dtype: tor
     for kernel, k in cases:
         eps = 1e-10 if dtype == F64 else 1e-5 * kernel.diagonal().max().item()
         expected, expected_gains = _batched_greedy(kernel, k, eps)
-        picks, gains = greedy_single(kernel, k, eps)
-        assert picks[0].tolist() == expected
-        torch.testing.assert_close(gains[0], expected_gains)  # the dot products may round differently
+        picks, gains = _numpy_loop(kernel, k, eps)
+        assert picks == expected
+        torch.testing.assert_close(gains, expected_gains)  # the dot products may round differently
         index, log_det = greedy_map(kernel, k, eps, return_log_det=True)
         m = sum(i >= 0 for i in expected)
         assert index.tolist() == expected[:m]
@@ -200,17 +207,15 @@ def test_single_kernel_path_equals_the_batched_loop_and_the_reference(dtype: tor
 
 @pytest.mark.parametrize("dtype", [torch.float32, F64])
 def test_single_kernel_path_on_a_larger_kernel_equals_the_batched_loop(dtype: torch.dtype) -> None:
-    from torchrl_htse.dpp._greedy import greedy_single
-
     g = torch.Generator().manual_seed(0)
     factor = torch.randn(300, 40, generator=g, dtype=F64)
     kernel = (factor @ factor.T / 40).to(dtype)  # rank 40 < k: stops early
     eps = 1e-10 if dtype == F64 else 1e-4
     expected, expected_gains = _batched_greedy(kernel, 60, eps)
-    picks, gains = greedy_single(kernel, 60, eps)
+    picks, gains = _numpy_loop(kernel, 60, eps)
     assert 0 < sum(i >= 0 for i in expected) < 60
-    assert picks[0].tolist() == expected
-    torch.testing.assert_close(gains[0], expected_gains)
+    assert picks == expected
+    torch.testing.assert_close(gains, expected_gains)
 
 
 def test_single_kernel_path_accepts_non_contiguous_kernels_and_stops_on_nan() -> None:
@@ -289,6 +294,66 @@ def test_numpy_fast_path_checks_every_block_of_the_picked_columns(row: int) -> N
         warnings.simplefilter("error")  # NumPy's invalid-value warnings stay inside the check
         with pytest.raises(ValueError, match="kernel must be finite"):
             greedy_map(asymmetric, 20)
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, F64])
+@pytest.mark.parametrize(("n", "rank", "k"), [(1, 1, 1), (12, 4, 12), (100, 100, 5), (300, 40, 60)])
+def test_check_false_gives_the_same_picks_and_log_det(dtype: torch.dtype, n: int, rank: int, k: int) -> None:
+    """One kernel (NumPy path, one block of the check and several) and a batch (torch loop)."""
+    eps = 1e-10 if dtype == F64 else 1e-4
+    for seed in range(3):
+        kernel = random_kernel(n, rank, seed=seed, dtype=dtype)
+        for kernels in (kernel, torch.stack([kernel, kernel.flip(0, 1)])):
+            checked = greedy_map(kernels, k, eps, return_log_det=True)
+            unchecked = greedy_map(kernels, k, eps, return_log_det=True, check=False)
+            assert torch.equal(unchecked[0], checked[0])
+            assert torch.equal(unchecked[1], checked[1])
+            assert torch.equal(greedy_map(kernels, k, eps, check=False), checked[0])
+
+
+def test_check_false_skips_the_kernel_checks() -> None:
+    kernel = random_kernel(6, seed=0)
+    asymmetric = kernel.clone()
+    asymmetric[0, 3] += 1.0
+    negative = torch.diag(torch.tensor([1.0, -1.0, 2.0]))
+    for bad in (asymmetric, negative, asymmetric.expand(2, 6, 6), negative.expand(2, 3, 3)):
+        with pytest.raises(ValueError, match="kernel must be"):
+            greedy_map(bad, 2)
+        assert greedy_map(bad, 2, check=False).shape[-1] == 2
+    with pytest.raises(ValueError, match=r"k must be an integer in \[1, 6\]"):  # arguments: checked anyway
+        greedy_map(kernel, 7, check=False)
+
+
+@pytest.mark.parametrize("row", [3, 99])
+def test_numpy_fast_path_checks_the_columns_of_a_one_block_kernel(row: int) -> None:
+    from torchrl_htse.dpp._greedy import CHECK_BLOCK
+
+    g = torch.Generator().manual_seed(1)
+    factor = torch.randn(100, 100, generator=g, dtype=F64)
+    kernel = factor @ factor.T / 100
+    assert kernel.shape[0] <= CHECK_BLOCK
+    picks = greedy_map(kernel, 5).tolist()
+    column = next(j for j in picks if j != row)
+    asymmetric = kernel.clone()
+    asymmetric[row, column] += 1.0  # a column entry of a picked item, in a row the greedy may not read
+    with pytest.raises(ValueError, match="kernel must be symmetric"):
+        greedy_map(asymmetric, 5)
+    asymmetric[row, column] = float("inf")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        with pytest.raises(ValueError, match="kernel must be finite"):
+            greedy_map(asymmetric, 5)
+
+
+def test_diagonal_check_accepts_huge_finite_entries_and_rejects_nan_and_inf() -> None:
+    huge = torch.diag(torch.tensor([1e308, 1.5e308], dtype=F64))
+    assert greedy_map(huge, 2).tolist() == [1, 0]
+    for value in (float("nan"), float("inf"), float("-inf")):
+        with pytest.raises(ValueError, match="kernel must be finite"):
+            greedy_map(torch.diag(torch.tensor([1.0, value, 2.0], dtype=F64)), 1)
+    with pytest.raises(ValueError, match="positive semidefinite"):
+        greedy_map(torch.diag(torch.tensor([1.0, -1e-3, 2.0], dtype=F64)), 1)
+    assert greedy_map(torch.diag(torch.tensor([1.0, -1e-9, 2.0], dtype=F64)), 1).tolist() == [2]  # rounding
 
 
 # --------------------------------------------------------------------------------------------------

@@ -17,16 +17,22 @@ SELECT_EPS = {torch.float32: 1e-5, torch.float64: 1e-10}
 
 def check_int(fn: str, name: str, value: object, low: int, high: int | None = None) -> int:
     """Returns ``value`` as an int if it is an integer in ``[low, high]``; raises ``ValueError`` otherwise."""
-    allowed = f"[{low}, {high}]" if high is not None else f"[{low}, inf)"
+    if type(value) is int and low <= value and (high is None or value <= high):
+        return value  # the common case, without the conversions below
     if isinstance(value, bool) or isinstance(value, float):
-        raise ValueError(f"{fn}: {name} must be an integer in {allowed}, got {value!r}")
+        raise _not_int(fn, name, value, low, high)
     try:
         ivalue = operator.index(value)
     except TypeError:
-        raise ValueError(f"{fn}: {name} must be an integer in {allowed}, got {value!r}") from None
+        raise _not_int(fn, name, value, low, high) from None
     if ivalue < low or (high is not None and ivalue > high):
-        raise ValueError(f"{fn}: {name} must be an integer in {allowed}, got {ivalue}")
+        raise _not_int(fn, name, ivalue, low, high)
     return ivalue
+
+
+def _not_int(fn: str, name: str, value: object, low: int, high: int | None) -> ValueError:
+    allowed = f"[{low}, {high}]" if high is not None else f"[{low}, inf)"
+    return ValueError(f"{fn}: {name} must be an integer in {allowed}, got {value!r}")
 
 
 def check_theta(fn: str, theta: object) -> float:

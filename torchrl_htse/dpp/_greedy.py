@@ -94,66 +94,68 @@ def greedy_core(
 
 _FLOAT32 = struct.Struct("f")
 
+#: The smallest positive normal number of each compute dtype: a gain's floor before its inverse square root.
+_TINY = {np.dtype(dtype): float(np.finfo(dtype).tiny) for dtype in (np.float32, np.float64)}
+_NUMPY_DTYPE = {torch.float32: np.float32, torch.float64: np.float64}
+
 
 def _round_float32(value: float) -> float:
     """``value`` rounded to the nearest float32, as a Python float."""
     return _FLOAT32.unpack(_FLOAT32.pack(value))[0]
 
 
-@torch.no_grad()
-def greedy_single(kernel: torch.Tensor, k: int, eps: float) -> tuple[torch.Tensor, torch.Tensor]:
-    """:func:`greedy_core` for one kernel ``[N, N]`` on the CPU, with the same picks and gains.
+def greedy_numpy(matrix: np.ndarray, k: int, eps: float) -> tuple[list[int], list[float]]:
+    """:func:`greedy_core` for one kernel ``[N, N]`` given as a float32 or float64 NumPy array.
 
-    The same arithmetic as the batched loop, run in NumPy on the kernel's own memory
-    (``Tensor.numpy()`` shares it: no copy): a NumPy call costs well under a microsecond where a
-    torch op costs a few, and a step is about ten of them besides its ``O(N t)`` product
-    (``L_j. - <c_j, c_.>``: one BLAS matrix-vector product into a preallocated row of ``c``). The
-    kernel is only read. Ties go to the lowest index (``argmax`` returns the first maximum, as
-    ``max`` does in the batched loop); a NaN gain stops the search (``argmax`` returns the first NaN).
+    The same arithmetic as the batched loop, so the same picks, with about ten NumPy calls a step
+    (a NumPy call costs well under a microsecond where a torch op costs a few): one BLAS
+    matrix-vector product ``<c_j, c_.>`` written into a preallocated row of ``c``, then in-place
+    updates. ``matrix`` is only read; a view of a tensor's memory (``Tensor.numpy()``) is not
+    copied. Ties go to the lowest index (``argmax`` returns the first maximum, as ``max`` does in
+    the batched loop); a NaN gain stops the search (``argmax`` returns the first NaN). A non-finite
+    entry only makes gains NaN or infinite, so NumPy's floating-point warnings are best turned off
+    (``np.errstate``) where the kernel is not known to be finite.
 
-    Returns ``picks`` and ``gains`` shaped ``[1, k]``, padded like :func:`greedy_core`'s.
+    Returns:
+        ``picks``, the item indices in pick order (at most ``k``), and ``gains``, the gain of each.
+
+    Examples:
+        >>> import numpy as np
+        >>> greedy_numpy(np.diag([1.0, 3.0, 2.0]), k=3, eps=1e-10)
+        ([1, 2, 0], [3.0, 2.0, 1.0])
     """
-    matrix = kernel.detach().resolve_neg().numpy()
     n, dtype = matrix.shape[-1], matrix.dtype
-    tiny = float(np.finfo(dtype).tiny)
+    tiny = _TINY[dtype]
     single = dtype == np.float32
     d2 = matrix.diagonal().copy()  # picked items are set to -inf, so they are never candidates again
     c = np.empty((max(k - 1, 1), n), dtype=dtype)  # row t: the t-th Cholesky column, for every item
     square = np.empty(n, dtype=dtype)
+    argmax, dot, subtract, multiply = d2.argmax, np.dot, np.subtract, np.multiply
     picks: list[int] = []
     gains: list[float] = []
-    # a non-finite row only makes gains NaN or infinite (NaN stops the search); the row check rejects it
-    with np.errstate(all="ignore"):
-        for t in range(k):
-            j = int(d2.argmax())
-            gain = float(d2[j])
-            if not gain > eps:  # also stops on NaN
-                break
-            picks.append(j)
-            gains.append(gain)
-            if t + 1 == k:
-                break
-            # 1 / sqrt(gain) rounded as the batched loop's rsqrt rounds it in the compute dtype
-            root = math.sqrt(max(gain, tiny))
-            scale = _round_float32(1.0 / _round_float32(root)) if single else 1.0 / root
-            e = c[t]
-            if t:
-                np.matmul(c[:t, j], c[:t], out=e)
-                np.subtract(matrix[j], e, out=e)
-                e *= scale
-            else:
-                np.multiply(matrix[j], scale, out=e)
-            np.multiply(e, e, out=square)
-            d2 -= square
-            d2[j] = -math.inf
-
-    m = len(picks)
-    picks_out = torch.full((1, k), -1, dtype=torch.long)
-    gains_out = torch.ones(1, k, dtype=kernel.dtype)
-    if m:
-        picks_out[0, :m] = torch.tensor(picks, dtype=torch.long)
-        gains_out[0, :m] = torch.tensor(gains, dtype=kernel.dtype)
-    return picks_out, gains_out
+    for t in range(k):
+        j = int(argmax())
+        gain = d2.item(j)
+        if not gain > eps:  # also stops on NaN
+            break
+        picks.append(j)
+        gains.append(gain)
+        if t + 1 == k:
+            break
+        # 1 / sqrt(gain) rounded as the batched loop's rsqrt rounds it in the compute dtype
+        root = math.sqrt(gain if gain > tiny else tiny)
+        scale = _round_float32(1.0 / _round_float32(root)) if single else 1.0 / root
+        e = c[t]
+        if t:
+            dot(c[:t, j], c[:t], out=e)  # the same BLAS product as ``@``, into c's own row
+            subtract(matrix[j], e, out=e)
+            multiply(e, scale, out=e)
+        else:
+            multiply(matrix[j], scale, out=e)
+        multiply(e, e, out=square)
+        subtract(d2, square, out=d2)
+        d2[j] = -math.inf
+    return picks, gains
 
 
 def _not_finite(fn: str) -> ValueError:
@@ -208,58 +210,128 @@ def check_read_rows(fn: str, kernel: torch.Tensor, picks: torch.Tensor, scale: t
 
 #: Rows of the kernel per block of :func:`check_read_rows_numpy`: the block's gap ``[256, k]`` and the
 #: matching slice of the picked rows stay in cache, where one ``[N, k]`` pass reads the picked rows
-#: across, k rows at a time (1.2-1.8x slower at N = 2000, k = 100 and N = 5000, k = 200).
+#: across, k rows at a time (1.2-1.8x slower at N = 2000, k = 100 and N = 5000, k = 200). A kernel
+#: of at most this many rows is checked in one block.
 CHECK_BLOCK = 256
 
 
 def check_diagonal_numpy(fn: str, matrix: np.ndarray, rtol: float) -> float:
-    """:func:`check_diagonal` for one kernel ``[N, N]`` as a NumPy array; returns ``max |L_ii|``."""
+    """:func:`check_diagonal` for one kernel ``[N, N]`` as a NumPy array; returns ``max |L_ii|``.
+
+    ``argmin`` and ``argmax`` (a fraction of a microsecond each, where a NumPy reduction costs a few on
+    a small kernel) find the smallest and largest entry; both return the first NaN if there is one.
+    """
     diag = matrix.diagonal()
-    scale = float(np.abs(diag).max())  # NaN and inf propagate into it
-    if not math.isfinite(scale):
+    low, high = diag.item(diag.argmin()), diag.item(diag.argmax())
+    scale = max(high, -low)
+    if not (math.isfinite(low) and math.isfinite(high)):  # NaN propagates into both
         raise _not_finite(fn)
-    if not bool((diag >= -rtol * scale).all()):
+    if low < -rtol * scale:
         raise _negative_diagonal(fn)
     return scale
 
 
-def check_read_rows_numpy(fn: str, matrix: np.ndarray, picks: np.ndarray, rtol: float, scale: float) -> None:
+def _above(gap: np.ndarray, limit: float) -> bool:
+    """Whether the largest ``|gap|`` is above ``limit`` or NaN; ``gap`` becomes ``|gap|`` in place."""
+    np.abs(gap, out=gap)
+    return not gap.item(gap.argmax()) <= limit  # argmax returns the first NaN, which fails the test
+
+
+def check_read_rows_numpy(fn: str, matrix: np.ndarray, picks: list[int], rtol: float, scale: float) -> None:
     """:func:`check_read_rows` for one kernel ``[N, N]`` as a NumPy array: the same test and messages.
 
-    The picked rows ``L_j.`` are copied whole; the columns ``L_.j`` are read in blocks of
-    :data:`CHECK_BLOCK` rows, each row left to right in increasing index order. That read, ``N k``
-    entries spread over a large part of the kernel's cache lines once ``k`` is in the hundreds, is
-    the check's cost: half a sweep over the whole kernel or more, as a kernel
-    that has left the cache comes back from memory. A failing block stops the scan; the error is
-    then worked out on all the entries, as :func:`check_read_rows` does.
+    The columns ``L_.j`` are read in blocks of :data:`CHECK_BLOCK` rows, each row left to right in
+    increasing index order, and compared with the matching slice of the picked rows ``L_j.``. That
+    read, ``N k`` entries spread over a large part of the kernel's cache lines once ``k`` is in the
+    hundreds, is the check's cost: a quarter (float64) to a half (float32) of the greedy's own time
+    at N = 5000, k = 200. A failing block stops the scan; the error is then worked out on all the
+    entries, as :func:`check_read_rows` does. A kernel of one block reads its columns as rows of its
+    transpose, the cheapest gather there. NumPy's floating-point warnings must be off
+    (``inf - inf`` is NaN, and fails the test as it should).
     """
-    index = np.sort(picks.clip(min=0))  # padding (-1) checks row 0, as in check_read_rows
-    rows = matrix[index]  # [k, N]: L_j.
+    if not picks:
+        return  # no row was read
+    index = np.array(sorted(picks))
     limit = rtol * scale
-    with np.errstate(all="ignore"):  # inf - inf is NaN, and fails the test as it should
+    if matrix.shape[0] <= CHECK_BLOCK:
+        gap = matrix.take(index, axis=0)  # [k, N]: L_j.; take copies whole rows, faster than [index]
+        gap -= matrix.T[index]  # L_.j
+        if not _above(gap, limit):
+            return
+    else:
         for start in range(0, matrix.shape[0], CHECK_BLOCK):
-            gap = matrix[start : start + CHECK_BLOCK, index]  # [block, k]: L_.j
-            gap -= rows[:, start : start + CHECK_BLOCK].T
-            if not float(np.abs(gap, out=gap).max()) <= limit:  # also fails on NaN
+            block = slice(start, start + CHECK_BLOCK)
+            gap = matrix[block, index]  # [block, k]: L_.j
+            gap -= matrix[index, block].T  # L_j.
+            if _above(gap, limit):
                 break
         else:
             return
-        gap = np.abs(matrix[:, index] - rows.T)
+        gap = np.abs(matrix[:, index] - matrix[index].T)
     if not bool(np.isfinite(gap).all()):
         raise _not_finite(fn)
     raise _not_symmetric(fn, rtol, float(gap.max()))
 
 
+def greedy_map_numpy(
+    fn: str, kernel: torch.Tensor, k: int, eps: float, check: bool
+) -> tuple[torch.Tensor, list[float]]:
+    """:func:`greedy_map` for one float32 or float64 kernel ``[N, N]`` on the CPU, in NumPy.
+
+    Runs on the kernel's own memory (``Tensor.numpy()`` shares it: no copy, and the kernel is only
+    read); the checks are those of the batched path.
+
+    Returns:
+        The picks ``[m]`` as a LongTensor, and their gains.
+    """
+    if kernel.requires_grad:
+        kernel = kernel.detach()
+    if kernel.is_neg():
+        kernel = kernel.resolve_neg()
+    matrix = kernel.numpy()
+    with np.errstate(all="ignore"):  # a non-finite entry makes NaN or inf, which the checks report
+        if not check:
+            picks, gains = greedy_numpy(matrix, k, eps)
+        else:
+            rtol = SYMMETRY_RTOL[kernel.dtype]
+            scale = check_diagonal_numpy(fn, matrix, rtol)
+            picks, gains = greedy_numpy(matrix, k, eps)
+            check_read_rows_numpy(fn, matrix, picks, rtol, scale)
+    return torch.from_numpy(np.array(picks, dtype=np.int64)), gains
+
+
+def greedy_map_batched(
+    fn: str, kernel: torch.Tensor, k: int, eps: float, check: bool
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """:func:`greedy_map` for a batch of kernels ``[B, N, N]`` in the compute dtype, on any device.
+
+    Returns:
+        ``picks`` and ``gains`` ``[B, k]``, padded as :func:`greedy_core` pads them.
+    """
+    diag = torch.diagonal(kernel, dim1=-2, dim2=-1)
+    scale = check_diagonal(fn, diag) if check else None
+    arange = torch.arange(kernel.shape[0], device=kernel.device)
+    picks, gains = greedy_core(diag, lambda j: kernel[arange, j], k, eps)
+    if scale is not None:
+        check_read_rows(fn, kernel, picks, scale)
+    return picks, gains
+
+
 @overload
 def greedy_map(
-    kernel: torch.Tensor, k: int, eps: float = ..., *, return_log_det: Literal[False] = ...
+    kernel: torch.Tensor,
+    k: int,
+    eps: float = ...,
+    *,
+    return_log_det: Literal[False] = ...,
+    check: bool = ...,
 ) -> torch.Tensor: ...
 @overload
 def greedy_map(
-    kernel: torch.Tensor, k: int, eps: float = ..., *, return_log_det: Literal[True]
+    kernel: torch.Tensor, k: int, eps: float = ..., *, return_log_det: Literal[True], check: bool = ...
 ) -> tuple[torch.Tensor, torch.Tensor]: ...
 def greedy_map(
-    kernel: torch.Tensor, k: int, eps: float = 1e-10, *, return_log_det: bool = False
+    kernel: torch.Tensor, k: int, eps: float = 1e-10, *, return_log_det: bool = False, check: bool = True
 ) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor]:
     """Greedy MAP inference for a DPP: approximately ``argmax_{|Y| <= k} det(L_Y)``, the paper's Eq. (1).
 
@@ -282,6 +354,12 @@ def greedy_map(
 
     Keyword Args:
         return_log_det: also return ``log det(L_Y)`` of the picked set (``0`` for an empty set).
+        check: check the kernel's entries (see Raises). Reading the picked columns touches a large
+            part of the kernel's memory: a quarter to a half of the greedy's own time at N = 5000,
+            k = 200, up to as much as the greedy at N = 2000, k = 100. ``False`` skips these
+            checks, for a kernel known to be valid (built symmetric and finite), and gives the same
+            picks on it; on an invalid kernel the picks are then unspecified. The shape, dtype,
+            ``k`` and ``eps`` are checked either way.
 
     Returns:
         The picked indices in pick order, a LongTensor ``[..., m]`` where ``m <= k`` is the largest
@@ -291,11 +369,12 @@ def greedy_map(
         shape ``[...]`` in the compute dtype.
 
     Raises:
-        ValueError: if the kernel is not a square float tensor, has a non-finite or negative diagonal
-            entry, or is not symmetric or finite on the rows the greedy reads (the picked items'
-            rows; other entries cannot change the result and are not checked, which keeps the
-            checks ``O(N k)``); if ``k`` or ``eps`` is out of range. Positive semidefiniteness is
-            not checked beyond the diagonal.
+        ValueError: if the kernel is not a square real tensor; if ``k`` or ``eps`` is out of range;
+            unless ``check=False``, if the kernel has a non-finite or negative diagonal entry, or
+            is not symmetric or finite on the rows the greedy reads (the picked items' rows against
+            the matching columns; other entries cannot change the result and are not checked, which
+            keeps the checks ``O(N k)``). Positive semidefiniteness is not checked beyond the
+            diagonal.
 
     Examples:
         >>> import torch
@@ -312,29 +391,30 @@ def greedy_map(
         >>> greedy_map(torch.stack([kernel, torch.eye(3)]), k=3)  # a batch, padded with -1
         tensor([[ 0,  2, -1],
                 [ 0,  1,  2]])
+        >>> greedy_map(kernel, k=2, check=False)  # a kernel known to be valid: the same picks
+        tensor([0, 2])
     """
     fn = "greedy_map"
     kernel = check_tensor(fn, "kernel", kernel, min_ndim=2, finite=False)
-    if kernel.shape[-1] != kernel.shape[-2]:
-        raise ValueError(f"{fn}: kernel must be square [..., N, N], got shape {tuple(kernel.shape)}")
-    n = kernel.shape[-1]
+    shape = kernel.shape
+    n = shape[-1]
+    if n != shape[-2]:
+        raise ValueError(f"{fn}: kernel must be square [..., N, N], got shape {tuple(shape)}")
     k = check_int(fn, "k", k, 1, n)
     eps = check_eps(fn, eps)
-    batch_shape = kernel.shape[:-2]
-    kernel = kernel.to(compute_dtype(kernel)).reshape(-1, n, n)
-    if kernel.shape[0] == 1 and kernel.device.type == "cpu":
-        matrix = kernel[0].detach().resolve_neg().numpy()  # the kernel's own memory: no copy
-        rtol = SYMMETRY_RTOL[kernel.dtype]
-        scale = check_diagonal_numpy(fn, matrix, rtol)
-        picks, gains = greedy_single(kernel[0], k, eps)
-        check_read_rows_numpy(fn, matrix, picks[0].numpy(), rtol, scale)
-    else:
-        diag = torch.diagonal(kernel, dim1=-2, dim2=-1)
-        scale = check_diagonal(fn, diag)
-        arange = torch.arange(kernel.shape[0], device=kernel.device)
-        picks, gains = greedy_core(diag, lambda j: kernel[arange, j], k, eps)
-        check_read_rows(fn, kernel, picks, scale)
+    batch_shape = shape[:-2]
+    if kernel.dtype is not torch.float64 and kernel.dtype is not torch.float32:
+        kernel = kernel.to(compute_dtype(kernel))
+    if kernel.is_cpu and kernel.numel() == n * n:  # one kernel on the CPU: NumPy, no torch op a step
+        index, gains = greedy_map_numpy(fn, kernel.reshape(n, n) if batch_shape else kernel, k, eps, check)
+        if batch_shape:
+            index = index.reshape(*batch_shape, index.numel())  # the batch holds one kernel
+        if not return_log_det:
+            return index
+        log_gains = np.log(np.array(gains, dtype=_NUMPY_DTYPE[kernel.dtype]))  # in the compute dtype
+        return index, torch.from_numpy(log_gains.sum(keepdims=True)).reshape(batch_shape)
 
+    picks, gains = greedy_map_batched(fn, kernel.reshape(-1, n, n), k, eps, check)
     m = int((picks >= 0).sum(-1).max()) if picks.numel() else 0
     index = picks[:, :m].reshape(*batch_shape, m)
     if not return_log_det:
