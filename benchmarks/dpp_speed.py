@@ -7,13 +7,17 @@ the prediction scales the largest measured time by ``N k^4``); the goal cell is 
 N=10, k=5.
 
 Also compares ``greedy_map`` with a plain NumPy incremental-Cholesky greedy (the textbook fast
-greedy MAP, written below) at N=2000, k=100 and N=5000, k=200, float32 and float64: both times,
-their ratio (NumPy time / ``greedy_map`` time: >= 1 means ``greedy_map`` is at least as fast) and
-whether the picks are identical. NumPy's BLAS gets the same thread count as torch (``--threads``,
-through ``OPENBLAS_NUM_THREADS`` etc., unless already set): with OpenBLAS's default of one thread
-per core it spins against any other load on the machine and its times are meaningless.
+greedy MAP, written below, without any input check) at N=100, k=5 (a population's own size, where
+per-call overhead dominates), N=2000, k=100 and N=5000, k=200, float32 and float64, with its kernel
+checks (``check=True``, the default) and without (``check=False``): the times, their ratio (NumPy
+time / ``greedy_map`` time: >= 1 means ``greedy_map`` is at least as fast) and whether the picks are
+identical. Goals: ratio >= 1 without the checks, >= 1 / 1.3 with them, at N=100, k=5 and at
+N=5000, k=200 in float64. NumPy's BLAS gets the same thread count as torch (``--threads``, through
+``OPENBLAS_NUM_THREADS`` etc., unless already set): with OpenBLAS's default of one thread per core
+it spins against any other load on the machine and its times are meaningless.
 
-Prints a table and writes ``benchmarks/results/dpp_speed.json``.
+Prints the tables and writes ``benchmarks/results/dpp_speed.json`` (with the commit measured) and
+its page ``docs/generated/dpp_speed.md``.
 
 Run: ``python benchmarks/dpp_speed.py [--threads 1] [--naive-budget 30] [--quick] [--device cpu]``
 """
@@ -38,15 +42,15 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, _threads_from_argv(sys.argv[1:]))
 
 import argparse  # noqa: E402
-import json  # noqa: E402
 import pathlib  # noqa: E402
-import platform  # noqa: E402
 import statistics  # noqa: E402
+import subprocess  # noqa: E402
 import time  # noqa: E402
 from collections.abc import Callable  # noqa: E402
 
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
+from _results import git_commit, write_results  # noqa: E402
 from tensordict import TensorDict  # noqa: E402
 
 from torchrl_htse.dpp import DPPSelect, greedy_map, select  # noqa: E402
@@ -59,7 +63,12 @@ GRID_K = (5, 50, 200)
 GOAL_SPEEDUP = (2000, 100, 100.0)  # N, k, at least this many times faster than the brute force
 GOAL_SMALL = (10, 5, 1e-3)  # N, k, under this many seconds
 CALIBRATION_UNITS = 1e8  # N k^4 from which the brute force's time is its quartic term
-NUMPY_CELLS = ((2000, 100), (5000, 200))  # N, k of the comparison with the plain NumPy greedy
+NUMPY_CELLS = ((100, 5), (2000, 100), (5000, 200))  # N, k of the comparison with the plain NumPy greedy
+#: (N, k, dtype) of the NumPy goals: greedy_map at least as fast unchecked, within 1.3x checked
+NUMPY_GOALS = ((100, 5, "float32"), (100, 5, "float64"), (5000, 200, "float64"))
+CHECKED_SLOWDOWN = 1.3
+#: the code this benchmark measures: the commit is marked dirty only for uncommitted changes to it
+MEASURED = ("torchrl_htse/dpp", "benchmarks/dpp_speed.py")
 
 
 def timed(fn: Callable[[], object], device: torch.device, min_time: float, max_reps: int = 2000) -> float:
@@ -118,34 +127,77 @@ def numpy_kernel(n: int, k: int, dtype: np.dtype, seed: int) -> np.ndarray:
 
 
 def compare_numpy(args: argparse.Namespace) -> list[dict]:
-    """``greedy_map`` against :func:`numpy_greedy_map` on the same kernel, timed alternately."""
+    """``greedy_map``, checked and unchecked, against :func:`numpy_greedy_map` on the same kernel.
+
+    The three take turns in every round, so that load on the machine hits all of them; each round
+    times each at least ``--numpy-round-time`` seconds (and 3 calls).
+    """
     out = []
     for n, k in NUMPY_CELLS:
         for dtype in (np.float32, np.float64):
             kernel = numpy_kernel(n, k, dtype, seed=n + k)
             tensor = torch.from_numpy(kernel)
             expected = numpy_greedy_map(kernel, k)
-            picks = greedy_map(tensor, k).tolist()
-            numpy_times, ours_times = [], []
-            for _ in range(args.numpy_rounds):  # alternate, so that load on the machine hits both
-                numpy_times.append(timed(lambda kernel=kernel, k=k: numpy_greedy_map(kernel, k), CPU, 0.0, 3))
-                ours_times.append(timed(lambda tensor=tensor, k=k: greedy_map(tensor, k), CPU, 0.0, 3))
-            numpy_s, ours_s = statistics.median(numpy_times), statistics.median(ours_times)
-            row = {
-                "dtype": np.dtype(dtype).name,
-                "N": n,
-                "k": k,
-                "numpy_s": numpy_s,
-                "greedy_map_s": ours_s,
-                "ratio": numpy_s / ours_s,
-                "same_picks": picks == expected,
+            fns = {
+                None: lambda kernel=kernel, k=k: numpy_greedy_map(kernel, k),
+                True: lambda tensor=tensor, k=k: greedy_map(tensor, k),
+                False: lambda tensor=tensor, k=k: greedy_map(tensor, k, check=False),
             }
-            out.append(row)
-            print(
-                f"{row['dtype']:>8} {n:>5} {k:>4} {numpy_s * 1e3:>10.2f} {ours_s * 1e3:>15.2f} "
-                f"{row['ratio']:>7.2f} {'yes' if row['same_picks'] else 'NO':>10}"
-            )
+            times: dict[bool | None, list[float]] = {check: [] for check in fns}
+            for _ in range(args.numpy_rounds):
+                for check, fn in fns.items():
+                    times[check].append(timed(fn, CPU, args.numpy_round_time, max_reps=100_000))
+            numpy_s = statistics.median(times[None])
+            for check in (True, False):
+                ours_s = statistics.median(times[check])
+                row = {
+                    "dtype": np.dtype(dtype).name,
+                    "N": n,
+                    "k": k,
+                    "check": check,
+                    "numpy_s": numpy_s,
+                    "greedy_map_s": ours_s,
+                    "ratio": numpy_s / ours_s,
+                    "same_picks": greedy_map(tensor, k, check=check).tolist() == expected,
+                }
+                out.append(row)
+                print(
+                    f"{row['dtype']:>8} {n:>5} {k:>4} {check!s:>6} {numpy_s * 1e3:>10.4f} "
+                    f"{ours_s * 1e3:>15.4f} {row['ratio']:>7.2f} {'yes' if row['same_picks'] else 'NO':>10}"
+                )
     return out
+
+
+def numpy_goals(numpy_rows: list[dict]) -> list[dict]:
+    """The NumPy goals: ratio >= 1 unchecked and >= 1 / CHECKED_SLOWDOWN checked, at NUMPY_GOALS."""
+    goals = []
+    for row in numpy_rows:
+        if (row["N"], row["k"], row["dtype"]) in NUMPY_GOALS:
+            target = 1.0 if not row["check"] else 1.0 / CHECKED_SLOWDOWN
+            goals.append(
+                {
+                    "goal": f"numpy_s / greedy_map_s >= {target:.3g} at N={row['N']} k={row['k']} "
+                    f"{row['dtype']} check={row['check']}",
+                    "value": row["ratio"],
+                    "met": row["ratio"] >= target and row["same_picks"],
+                }
+            )
+    return goals
+
+
+def measured_commit() -> str:
+    """HEAD's short hash, with ``-dirty`` only if the code measured here (:data:`MEASURED`) has changes."""
+    commit = git_commit().removesuffix("-dirty")
+    if commit == "unknown":
+        return commit
+    status = subprocess.run(
+        ["git", "status", "--porcelain", "--untracked-files=no", "--", *MEASURED],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        check=False,
+    ).stdout.strip()
+    return f"{commit}-dirty" if status else commit
 
 
 CPU = torch.device("cpu")
@@ -195,40 +247,46 @@ def run(args: argparse.Namespace) -> dict:
         htse.append({"call": name, "time_s": timed(fn, device, args.min_time)})
 
     print(
-        f"\n{'dtype':>8} {'N':>5} {'k':>4} {'numpy (ms)':>10} {'greedy_map (ms)':>15} {'ratio':>7} {'same picks':>10}"
+        f"\n{'dtype':>8} {'N':>5} {'k':>4} {'check':>6} {'numpy (ms)':>10} {'greedy_map (ms)':>15} "
+        f"{'ratio':>7} {'same picks':>10}"
     )
     numpy_rows = compare_numpy(args)
 
     def find(n: int, k: int, dtype: str) -> dict:
         return next((r for r in rows if (r["N"], r["k"], r["dtype"]) == (n, k, dtype)), {})
 
-    goals = {}
+    goals = numpy_goals(numpy_rows)
+    (n_speedup, k_speedup, speedup_goal), (n_small, k_small, small_goal) = GOAL_SPEEDUP, GOAL_SMALL
     for dtype in ("float32", "float64"):
-        speedup = find(*GOAL_SPEEDUP[:2], dtype).get("speedup")
-        small = find(*GOAL_SMALL[:2], dtype)["fast_s"]
-        goals[dtype] = {
-            "speedup_at_N2000_k100": speedup,
-            "speedup_goal_met": None if speedup is None else speedup >= GOAL_SPEEDUP[2],
-            "fast_s_at_N10_k5": small,
-            "small_goal_met": small < GOAL_SMALL[2],
-        }
+        speedup = find(n_speedup, k_speedup, dtype).get("speedup")
+        small = find(n_small, k_small, dtype)["fast_s"]
+        goals.append(
+            {
+                "goal": f">= {speedup_goal:.0f}x the brute force at N={n_speedup} k={k_speedup} {dtype}",
+                "value": speedup,
+                "met": None if speedup is None else speedup >= speedup_goal,
+            }
+        )
+        goals.append(
+            {
+                "goal": f"under {small_goal * 1e3:g} ms at N={n_small} k={k_small} {dtype} (s)",
+                "value": small,
+                "met": small < small_goal,
+            }
+        )
     return {
-        "meta": {
-            "torch": torch.__version__,
-            "device": str(device),
-            "threads": args.threads,
-            "python": platform.python_version(),
-            "timing": "median wall time per call after one warm-up; brute force: one call",
-            "quick": args.quick,
-            "numpy": np.__version__,
-            "numpy_blas_threads": os.environ.get("OPENBLAS_NUM_THREADS"),
-            "numpy_timing": "median over --numpy-rounds rounds, each the median of 3 calls after a warm-up, "
-            "NumPy and greedy_map alternating; ratio = numpy_s / greedy_map_s",
-        },
-        "rows": rows,
+        "device": str(device),
+        "quick": args.quick,
+        "timing": "median wall time per call after one warm-up; brute force: one call",
+        "numpy": np.__version__,
+        "numpy_blas_threads": os.environ.get("OPENBLAS_NUM_THREADS"),
+        "numpy_timing": f"median over {args.numpy_rounds} rounds, each the median of the calls in "
+        f"{args.numpy_round_time:g} s (at least 3) after a warm-up, NumPy, greedy_map and "
+        "greedy_map(check=False) taking turns; ratio = numpy_s / greedy_map_s",
         "numpy_comparison": numpy_rows,
-        "htse_calls": htse,
         "goals": goals,
+        "htse_calls": htse,
+        "rows": rows,
     }
 
 
@@ -250,29 +308,27 @@ def main() -> None:
     )
     parser.add_argument("--min-time", type=float, default=0.3, help="seconds of repeats per fast timing")
     parser.add_argument("--numpy-rounds", type=int, default=7, help="rounds of the NumPy comparison")
+    parser.add_argument(
+        "--numpy-round-time", type=float, default=0.05, help="seconds of calls per timing in a NumPy round"
+    )
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--quick", action="store_true", help="a small grid, for a smoke run")
     parser.add_argument("--out", type=pathlib.Path, default=RESULTS)
     args = parser.parse_args()
 
     print(f"{'dtype':>8} {'N':>5} {'k':>4} {'fast (ms)':>10} {'brute force (ms)':>20} {'speedup':>9}")
+    commit = measured_commit()  # before the run: what was measured, whatever changes during it
     result = run(args)
     print()
     for call in result["htse_calls"]:
         print(f"{call['call']:>32}: {call['time_s'] * 1e3:.3f} ms")
     print()
     verdict = {True: "met", False: "NOT met", None: "not measured"}
-    for dtype, goal in result["goals"].items():
-        speedup = goal["speedup_at_N2000_k100"]
-        print(
-            f"{dtype}: N=2000 k=100 {'-' if speedup is None else f'{speedup:.0f}x'} "
-            f"(goal >= 100x: {verdict[goal['speedup_goal_met']]}); "
-            f"N=10 k=5 {goal['fast_s_at_N10_k5'] * 1e3:.3f} ms (goal < 1 ms: {verdict[goal['small_goal_met']]})"
-        )
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(result, indent=2) + "\n")
-    shown = args.out.relative_to(REPO) if args.out.resolve().is_relative_to(REPO) else args.out
-    print(f"\nwrote {shown}")
+    for goal in result["goals"]:
+        value = "-" if goal["value"] is None else f"{goal['value']:.3g}"
+        print(f"{goal['goal']}: {value} ({verdict[goal['met']]})")
+    rows = result.pop("rows")
+    write_results(args.out, "dpp_speed", rows, commit=commit, **result)
 
 
 if __name__ == "__main__":
