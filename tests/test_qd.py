@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import math
+from dataclasses import asdict
+from types import SimpleNamespace
 
 import pytest
 import torch
@@ -17,13 +19,23 @@ from torchrl.modules import ValueOperator
 from torchrl_htse.baselines.qd import (
     AgentPool,
     OutcomeArchive,
+    ParetoSelection,
+    QDConfig,
     crowding_distance,
     episode_outcomes,
     knn_novelty,
+    make_qd_population,
     non_dominated_sort,
     outcome_novelty_reward,
     pareto_order,
     replacement_slots,
+)
+from torchrl_htse.baselines.qd._reference import (
+    ReferenceAgentPool,
+    ReferenceParetoSelection,
+    reference_crowding_distance,
+    reference_non_dominated_sort,
+    reference_pareto_order,
 )
 from torchrl_htse.envs import PointEnv
 from torchrl_htse.modules import PopulationModule, make_population_actor
@@ -326,3 +338,137 @@ def test_qd_iteration_with_novelty_reward_and_selection(batch):
 def test_novelty_reward_refuses_an_archive_smaller_than_the_batch():
     with pytest.raises(ValueError, match="capacity"):
         outcome_novelty_reward(hand_batch(), OutcomeArchive(2, capacity=2))
+
+
+# --- the fast selection against today's reference ------------------------------------------------
+def tied_values(generator: torch.Generator, shape: tuple[int, ...], levels: int) -> torch.Tensor:
+    """Values on a grid of ``levels`` steps: many exact ties, as equal returns or equal final positions give."""
+    return torch.randint(levels, shape, generator=generator).float() / levels
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    st.integers(1, 3),
+    st.lists(st.tuples(st.integers(-3, 3), st.integers(-3, 3), st.integers(-3, 3)), min_size=0, max_size=40),
+)
+def test_pareto_order_is_the_reference_s_with_ties(num_objectives, values):
+    points = torch.tensor(values, dtype=torch.float32).reshape(-1, 3)[:, :num_objectives]
+    fronts = non_dominated_sort(points)
+    assert torch.equal(fronts, reference_non_dominated_sort(points))
+    assert torch.equal(crowding_distance(points, fronts), reference_crowding_distance(points, fronts))
+    assert torch.equal(pareto_order(points), reference_pareto_order(points))
+
+
+@pytest.mark.parametrize("levels", [5, 50, 2**20])
+def test_pareto_order_is_the_reference_s_on_large_pools(levels):
+    g = torch.Generator().manual_seed(levels)
+    points = torch.cat([tied_values(g, (3000, 2), levels), torch.tensor([[-0.0, 0.0], [0.0, -0.0]])])
+    fronts = non_dominated_sort(points)
+    assert torch.equal(fronts, reference_non_dominated_sort(points))
+    assert torch.equal(crowding_distance(points, fronts), reference_crowding_distance(points, fronts))
+    assert torch.equal(pareto_order(points), reference_pareto_order(points))
+
+
+def run_pools(pools, *, iterations, archive_capacity=None, k=3, levels=8, reload_at=None, seed=0):
+    """Drive pools side by side as QD-PPO does, yielding each iteration's selection of each and its objectives.
+
+    Every iteration: outcomes join the archive (some iterations none), 6 agents join each pool, 6 are
+    selected. Returns and outcomes are on a coarse grid, so ties and duplicate outcomes are common.
+    """
+    g = torch.Generator().manual_seed(seed)
+    archive = OutcomeArchive(2, k=k, capacity=archive_capacity)
+    for iteration in range(iterations):
+        archive.add(tied_values(g, (int(torch.randint(0, 12, (1,), generator=g)), 2), levels))
+        params = TensorDict(w=torch.randn(6, 3, generator=g), batch_size=[6])
+        returns, outcomes = tied_values(g, (6,), levels), tied_values(g, (6, 2), levels)
+        if iteration == reload_at:  # a resumed run: the archive and the pools from their state
+            again = OutcomeArchive(2, k=k, capacity=archive_capacity)
+            again.load_state_dict(archive.state_dict())
+            archive = again
+            for pool in pools:
+                pool.load_state_dict(pool.state_dict())
+        for pool in pools:
+            pool.add(params, returns, outcomes)
+        yield [(pool.select(6, archive), pool.objectives(archive)) for pool in pools]
+
+
+@pytest.mark.parametrize(
+    ("pool_capacity", "archive_capacity", "k", "reload_at"),
+    [(None, None, 3, None), (20, None, 3, 7), (20, 40, 3, None), (12, None, 1, None), (30, None, 10, 3)],
+)
+def test_agent_pool_picks_are_the_reference_s_over_a_run(pool_capacity, archive_capacity, k, reload_at):
+    fast, reference = AgentPool(capacity=pool_capacity), ReferenceAgentPool(capacity=pool_capacity)
+    steps = run_pools(
+        [fast, reference], iterations=25, archive_capacity=archive_capacity, k=k, reload_at=reload_at
+    )
+    for (ids, objectives), (ref_ids, ref_objectives) in steps:
+        assert torch.equal(ids, ref_ids)
+        assert torch.equal(objectives, ref_objectives)  # the novelty bit for bit
+        assert torch.equal(fast.ids, reference.ids)
+    for agent_id in fast.ids.tolist():
+        assert torch.equal(fast.get(agent_id)["w"], reference.get(agent_id)["w"])
+
+
+def test_agent_pool_novelty_follows_the_archive_it_is_given():
+    g = torch.Generator().manual_seed(1)
+    pool = AgentPool()
+    pool.add(TensorDict(w=torch.zeros(5), batch_size=[5]), torch.zeros(5), torch.rand(5, 2, generator=g))
+    first, second = OutcomeArchive(2, k=2), OutcomeArchive(2, k=2)
+    first.add(torch.rand(9, 2, generator=g))
+    second.add(torch.rand(4, 2, generator=g))
+    for archive in (first, second, first, second):  # the remembered distances are the last archive's only
+        expected = knn_novelty(pool.outcomes, archive.outcomes, k=2)
+        assert torch.equal(pool.objectives(archive)[:, 1], expected)
+    second.k = 3
+    assert torch.equal(pool.objectives(second)[:, 1], knn_novelty(pool.outcomes, second.outcomes, k=3))
+    assert pool.objectives(OutcomeArchive(2))[:, 1].tolist() == [0.0] * 5  # an empty archive: no novelty
+
+
+def evaluation_ending_at(returns: torch.Tensor, outcomes: torch.Tensor) -> SimpleNamespace:
+    """What ParetoSelection reads of an evaluation: the returns and a rollout [N, 1, 2] ending at ``outcomes``."""
+    n = outcomes.shape[0]
+    position = outcomes.view(n, 1, 1, 2).expand(n, 1, 2, 2).clone()
+    mask = torch.ones(n, 1, 2, dtype=torch.bool)
+    rollout = TensorDict({"next": {"position": position}, "collector": {"mask": mask}}, batch_size=[n, 1, 2])
+    return SimpleNamespace(returns=returns, rollout=rollout)
+
+
+def train_a_step(ppo: PopulationPPO, weights: torch.Tensor) -> None:
+    """One Adam step of every agent on a made-up loss: new parameters and some optimiser history."""
+    params = ppo.actor_population.params
+    ppo.optimizer.zero_grad()
+    (params["module", "0", "2", "weight"] * weights).sum().backward()
+    ppo.optimizer.step()
+
+
+@pytest.mark.parametrize("pool_capacity", [None, 8])
+def test_pareto_selection_is_the_reference_s_event_for_event(pool_capacity):
+    """Same events and the same agents in every slot, optimiser states included; resuming from a
+    checkpoint of the first version continues alike."""
+    cfg = QDConfig(
+        num_agents=4, envs_per_agent=2, steps_per_iteration=8, pool_capacity=pool_capacity, novelty_k=2
+    )
+    selections = []
+    for kind in (ParetoSelection, ReferenceParetoSelection):
+        torch.manual_seed(0)
+        selections.append(kind(cfg, make_qd_population(cfg)))
+    g = torch.Generator().manual_seed(2)
+    for iteration in range(1, 13):
+        outcomes, returns = tied_values(g, (6, 2), 6), tied_values(g, (4,), 6)
+        weights = torch.randn(4, 64, 64, generator=g)
+        if iteration == 7:  # resume the fast selection from the reference's checkpoint
+            selections[0].load_state_dict(selections[1].state_dict())
+        events = []
+        for selection in selections:
+            selection.archive.add(outcomes)  # the batch's outcomes, as the novelty reward adds them
+            train_a_step(selection.population.ppo, weights)
+            events.append(selection.select(iteration, evaluation_ending_at(returns, outcomes[:4])))
+        assert events[0] == events[1]
+        fast, reference = (s.population.ppo for s in selections)
+        assert (fast.actor_population.params.data == reference.actor_population.params.data).all()
+        for a, b in zip(fast.optimizer.state.values(), reference.optimizer.state.values(), strict=True):
+            assert all(torch.equal(a[key], b[key]) for key in a)
+    assert any(event.mutated for event in selections[0].events)
+    assert all(event.to_dict() == asdict(event) for event in selections[0].events)  # selections.json
+    for selection in selections:
+        selection.population.collector.shutdown()

@@ -66,10 +66,45 @@ def knn_novelty(
     available = reference.shape[0] - skip
     if available < 1 or points.shape[0] == 0:
         return points.new_zeros(points.shape[0])
-    take = min(k, available)
+    return nearest_distances(points, reference, k + skip)[:, skip:].mean(1)
+
+
+def nearest_distances(points: torch.Tensor, reference: torch.Tensor, k: int) -> torch.Tensor:
+    """Each point's ``min(k, M)`` smallest Euclidean distances to ``reference`` ``[M, D]``, ascending.
+
+    The distances behind :func:`knn_novelty`, each computed on its own pair of points (no matrix
+    product), so that they are the same bits whatever else is in either batch: the k nearest of a
+    union are the k nearest of the k nearest of each part (see :func:`merge_nearest`).
+
+    Returns:
+        ``[B, min(k, M)]`` (no columns when ``reference`` is empty).
+
+    Examples:
+        >>> import torch
+        >>> from torchrl_htse.baselines.qd._archive import nearest_distances
+        >>> nearest_distances(torch.tensor([[0.0, 0.0]]), torch.tensor([[0.0, 3.0], [1.0, 0.0], [4.0, 0.0]]), 2)
+        tensor([[1., 3.]])
+    """
+    take = min(k, reference.shape[0])
+    if take == 0 or points.shape[0] == 0:
+        return points.new_zeros(points.shape[0], take)
     distances = torch.cdist(points, reference.to(points.dtype), compute_mode="donot_use_mm_for_euclid_dist")
-    nearest = distances.topk(take + skip, dim=1, largest=False).values[:, skip:]
-    return nearest.mean(1)
+    return distances.topk(take, dim=1, largest=False).values
+
+
+def merge_nearest(nearest: torch.Tensor, more: torch.Tensor, k: int) -> torch.Tensor:
+    """The ``k`` smallest of two rows of ascending nearest distances ``[B, *]`` each, ascending.
+
+    Examples:
+        >>> import torch
+        >>> from torchrl_htse.baselines.qd._archive import merge_nearest
+        >>> merge_nearest(torch.tensor([[1.0, 4.0]]), torch.tensor([[2.0, 5.0]]), 3)
+        tensor([[1., 2., 4.]])
+    """
+    both = torch.cat([nearest, more], dim=1)
+    if both.shape[1] == 0:
+        return both
+    return both.topk(min(k, both.shape[1]), dim=1, largest=False).values
 
 
 class OutcomeArchive:
@@ -108,6 +143,8 @@ class OutcomeArchive:
         self.k = k
         self.capacity = capacity
         self._outcomes = torch.zeros(0, outcome_dim)
+        # renewed whenever rows are dropped or replaced: a mark taken before then no longer says which rows are new
+        self._token = object()
 
     def __len__(self) -> int:
         return self._outcomes.shape[0]
@@ -123,6 +160,33 @@ class OutcomeArchive:
         self._outcomes = torch.cat([self._outcomes, outcomes.detach().to("cpu", torch.float32)])
         if self.capacity is not None and len(self) > self.capacity:
             self._outcomes = self._outcomes[-self.capacity :].clone()
+            self._token = object()
+
+    def mark(self) -> tuple[object, int]:
+        """Where the archive stands now, for :meth:`added_since`."""
+        return self._token, len(self)
+
+    def added_since(self, mark: tuple[object, int]) -> torch.Tensor | None:
+        """The outcomes appended since :meth:`mark` gave ``mark``, ``[B, D]``; None if rows were dropped
+        (``capacity``) or loaded since, or ``mark`` is another archive's.
+
+        Examples:
+            >>> import torch
+            >>> from torchrl_htse.baselines.qd import OutcomeArchive
+            >>> archive = OutcomeArchive(2, capacity=3)
+            >>> archive.add(torch.zeros(2, 2))
+            >>> mark = archive.mark()
+            >>> archive.add(torch.ones(1, 2))
+            >>> archive.added_since(mark)
+            tensor([[1., 1.]])
+            >>> archive.add(torch.ones(1, 2))  # over capacity: the oldest row is dropped
+            >>> archive.added_since(mark) is None
+            True
+        """
+        token, size = mark
+        if token is not self._token or size > len(self):
+            return None
+        return self._outcomes[size:]
 
     def novelty(
         self, outcomes: torch.Tensor, *, k: int | None = None, exclude_self: bool = False
@@ -140,6 +204,7 @@ class OutcomeArchive:
     def load_state_dict(self, state: dict[str, Any]) -> None:
         outcomes = _check_points("state['outcomes']", state["outcomes"], self.outcome_dim)
         self._outcomes = outcomes.to("cpu", torch.float32).clone()
+        self._token = object()
 
 
 def episode_outcomes(

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import bisect
+
 import torch
 
 __all__ = ["crowding_distance", "non_dominated_sort", "pareto_order"]
@@ -42,6 +44,40 @@ def non_dominated_sort(objectives: torch.Tensor) -> torch.Tensor:
         [0, 0, 0, 1, 2]
     """
     objectives = _check_objectives(objectives)
+    if objectives.shape[1] == 1:  # one objective is the two-objective case on the diagonal
+        objectives = objectives.expand(-1, 2)
+    if objectives.shape[1] == 2:
+        return _fronts_2d(objectives)
+    return _fronts_by_matrix(objectives)
+
+
+def _fronts_2d(objectives: torch.Tensor) -> torch.Tensor:
+    """Fronts of ``[M, 2]`` candidates in ``O(M log M)``: one pass in order of decreasing ``(x, y)``.
+
+    In that order every candidate comes after all that dominate it. Each front is summed up by its last
+    member's ``(y, x)``: a front holds a dominator of ``p`` iff that key is lexicographically above
+    ``(p.y, p.x)`` (all its members have ``x >= p.x``), and the fronts holding one are a prefix (a
+    dominator in front ``f`` has dominators in every front before), so ``p``'s front is a bisection.
+    """
+    m = objectives.shape[0]
+    x, y = objectives[:, 0], objectives[:, 1]
+    order = torch.sort(y, descending=True, stable=True).indices
+    order = order[torch.sort(x[order], descending=True, stable=True).indices]
+    keys: list[tuple[float, float]] = []  # per front, (-y, -x) of its last member: ascending
+    front = [0] * m
+    for i, xi, yi in zip(order.tolist(), x[order].tolist(), y[order].tolist(), strict=True):
+        key = (-yi, -xi)
+        rank = bisect.bisect_left(keys, key)  # the fronts whose key is above (y, x): they hold a dominator
+        if rank == len(keys):
+            keys.append(key)
+        else:
+            keys[rank] = key
+        front[i] = rank
+    return torch.tensor(front, dtype=torch.long)
+
+
+def _fronts_by_matrix(objectives: torch.Tensor) -> torch.Tensor:
+    """Fronts of ``[M, K]`` candidates from the ``[M, M]`` dominance matrix, one front at a time."""
     m = objectives.shape[0]
     a, b = objectives.unsqueeze(1), objectives.unsqueeze(0)
     dominates = (a >= b).all(-1) & (a > b).any(-1)  # [i, j]: i dominates j
@@ -84,19 +120,30 @@ def crowding_distance(objectives: torch.Tensor, fronts: torch.Tensor) -> torch.T
             f"fronts must have shape [M] = [{objectives.shape[0]}], got {getattr(fronts, 'shape', fronts)}"
         )
     distance = torch.zeros(objectives.shape[0], dtype=torch.float64)
-    for f in fronts.unique().tolist():
-        members = (fronts == f).nonzero().flatten()
-        values = objectives[members]
-        for j in range(values.shape[1]):
-            order = torch.sort(values[:, j], stable=True).indices
-            sorted_values = values[order, j]
-            span = sorted_values[-1] - sorted_values[0]
-            d = torch.zeros(len(order), dtype=torch.float64)
-            if len(order) > 2 and span > 0:
-                d[1:-1] = (sorted_values[2:] - sorted_values[:-2]) / span
-            d[0] = d[-1] = float("inf")
-            distance[members[order]] += d
+    for j in range(objectives.shape[1]):
+        distance += _crowding_along(objectives[:, j], fronts)
     return distance
+
+
+def _crowding_along(values: torch.Tensor, fronts: torch.Tensor) -> torch.Tensor:
+    """One objective's share of the crowding distance, all fronts at once (``values`` float64, ``[M]``)."""
+    m = values.shape[0]
+    # sorted by front, then value, then index: each front's members in the order of a stable sort
+    order = torch.sort(values, stable=True).indices
+    order = order[torch.sort(fronts[order], stable=True).indices]
+    sorted_values, groups = values[order], fronts[order]
+    first, last = torch.ones(m, dtype=torch.bool), torch.ones(m, dtype=torch.bool)
+    first[1:] = last[:-1] = groups[1:] != groups[:-1]
+    group = first.cumsum(0) - 1  # each sorted position's front, 0, 1, ...
+    span = (sorted_values[last] - sorted_values[first])[group]
+    d = torch.zeros(m, dtype=torch.float64)
+    if m > 2:
+        gap = (sorted_values[2:] - sorted_values[:-2]) / span[1:-1]
+        d[1:-1] = torch.where(span[1:-1] > 0, gap, 0.0)  # 0 where a front has no range
+    d[first | last] = float("inf")  # the extremes of every front (all of a front of one or two)
+    out = torch.empty(m, dtype=torch.float64)
+    out[order] = d
+    return out
 
 
 def pareto_order(objectives: torch.Tensor) -> torch.Tensor:

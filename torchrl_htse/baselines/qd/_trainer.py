@@ -10,7 +10,7 @@ seen so far form the next population, whose halves are drawn afresh.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import Any, ClassVar
 
 import torch
@@ -127,7 +127,18 @@ class ParetoSelectionEvent:
     diversity: list[int] = field(default_factory=list)  #: slots on the diversity critic
 
     def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
+        """``dataclasses.asdict(self)``, built field by field: the report writes every event so far after each
+        selection, and ``asdict``'s deep copy of each list was most of that time.
+
+        Examples:
+            >>> from dataclasses import asdict
+            >>> from torchrl_htse.baselines.qd import ParetoSelectionEvent
+            >>> event = ParetoSelectionEvent(3, [5, 1], [0], [1], [(1, 5)], [2.0, 1.0], [0.5, 0.7], 6, [0], [1])
+            >>> event.to_dict() == asdict(event)
+            True
+        """
+        # the lists hold numbers and (slot, id) pairs: a copy one level down is a deep one
+        return {f.name: _copy_list(getattr(self, f.name)) for f in fields(self)}
 
     @property
     def scalars(self) -> dict[str, float]:
@@ -137,6 +148,13 @@ class ParetoSelectionEvent:
             "select/best_return": max(self.returns),
             "select/mean_novelty": sum(self.novelty) / len(self.novelty),
         }
+
+
+def _copy_list(value: Any) -> Any:
+    """A copy of a list of numbers, tuples of numbers or lists of numbers (tuples are immutable: shared)."""
+    if not isinstance(value, list):
+        return value
+    return [list(v) if isinstance(v, list) else v for v in value]
 
 
 class ParetoSelection:
@@ -209,8 +227,7 @@ class ParetoSelection:
         ).tolist()
         selected = self.pool.select(self.num_agents, self.archive).tolist()
         replacements = replacement_slots(current, selected)
-        for slot, agent_id in replacements:
-            ppo.reset_agent(slot, actor=self.pool.get(agent_id))
+        self._swap_in(replacements)
         collector.update_policy_weights_()
         self.critic.set_groups(draw_halves(self.num_agents, self.generator))
         objectives = self.pool.objectives(self.archive)
@@ -232,13 +249,21 @@ class ParetoSelection:
         self.events.append(event)
         return event
 
+    def _swap_in(self, replacements: list[tuple[int, int]]) -> None:
+        """Writes the pool agents of ``replacements`` into their slots, with a fresh optimiser state each."""
+        if not replacements:
+            return
+        slots = torch.tensor([slot for slot, _ in replacements], dtype=torch.long)
+        params = self.population.ppo.actor_population.params.data  # the population's own storage
+        incoming = self.pool.get_many([agent_id for _, agent_id in replacements])
+        params[slots] = incoming.to(params.device)  # every parameter's rows at once, in place
+        for slot in slots.tolist():
+            self.population.ppo.reset_agent(slot)  # the optimiser's moments; the shared critics stay
+
     def state_dict(self) -> dict[str, Any]:
-        # the pool's agents are views of the batch they were added with: clone each, so that a checkpoint
-        # holds every kept agent's own parameters rather than its whole batch
-        pool = self.pool.state_dict()
         return {
             "archive": self.archive.state_dict(),
-            "pool": {**pool, "params": [p.clone() for p in pool["params"]]},
+            "pool": self.pool.state_dict(),  # the kept agents' parameters, stacked (a copy)
             "generator": self.generator.get_state(),
             "events": [e.to_dict() for e in self.events],
         }
