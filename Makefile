@@ -21,11 +21,14 @@ $(STAMP): pyproject.toml
 run: $(STAMP)
 	$(PY) $(RECIPE) $(ARGS)
 
+# One pytest-xdist worker per usable core (at most 4: each holds its own torch), the ten slowest tests printed.
+TEST_WORKERS ?= $(shell $(PYTHON) -c "import os; print(min(4, len(os.sched_getaffinity(0)) if hasattr(os, 'sched_getaffinity') else os.cpu_count() or 1))")
+
 test: $(STAMP)
-	$(PY) -m pytest $(ARGS)
+	$(PY) -m pytest -n $(TEST_WORKERS) --dist loadgroup --durations=10 $(ARGS)
 
 test-slow: $(STAMP)
-	$(PY) -m pytest -m slow $(ARGS)
+	$(PY) -m pytest -n $(TEST_WORKERS) --dist loadgroup --durations=10 -m slow $(ARGS)
 
 lint: $(STAMP)
 	$(PY) -m pip install --quiet ruff

@@ -8,6 +8,14 @@ import os
 if "MUJOCO_GL" not in os.environ and not os.environ.get("DISPLAY"):
     os.environ["MUJOCO_GL"] = "egl"
 
+# Under pytest-xdist (``make test`` runs one worker per core) each worker and the recipes it starts keep to
+# their share of the cores: OMP_NUM_THREADS is what torch, OpenMP and the library's thread defaults read.
+if "PYTEST_XDIST_WORKER_COUNT" in os.environ and "OMP_NUM_THREADS" not in os.environ:
+    from torchrl_htse._cores import usable_cores
+
+    _workers = int(os.environ["PYTEST_XDIST_WORKER_COUNT"])
+    os.environ["OMP_NUM_THREADS"] = str(max(1, usable_cores() // _workers))
+
 import pytest
 import torch
 

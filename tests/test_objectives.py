@@ -21,6 +21,9 @@ from torchrl_htse.objectives import (
     trajectory_distance,
 )
 
+# pytest-xdist (make test): the fitted model is computed once, on one worker
+pytestmark = pytest.mark.xdist_group("objectives")
+
 OBS_DIM, ACT_DIM, Z_DIM = 6, 2, 8
 
 

@@ -21,6 +21,9 @@ from torchrl_htse.envs import PointEnv
 from torchrl_htse.experiment import PopulationConfig
 from torchrl_htse.modules import make_population_actor
 
+# pytest-xdist (make test): one local Ray cluster at a time on the machine
+pytestmark = pytest.mark.xdist_group("ray")
+
 ROOT = Path(__file__).resolve().parents[1]
 N, E = 3, 2
 

@@ -16,6 +16,9 @@ from torchrl_htse.envs import PointEnv
 from torchrl_htse.experiment import RecipeRun, RunDirectory
 from torchrl_htse.htse import HTSEConfig
 
+# pytest-xdist (make test): the unbroken run is computed once, on one worker
+pytestmark = pytest.mark.xdist_group("reliability")
+
 ROOT = Path(__file__).resolve().parents[1]
 RECIPE = ROOT / "recipes" / "htse_point.py"
 

@@ -24,6 +24,9 @@ import ray
 from torchrl_htse._cores import usable_cores
 from torchrl_htse.study import RayBackend, RunSpec, Study, run_study
 
+# pytest-xdist (make test): one local Ray cluster at a time on the machine
+pytestmark = pytest.mark.xdist_group("ray")
+
 ROOT = Path(__file__).resolve().parents[1]
 DVD = ROOT / "recipes" / "dvd_ppo.py"
 #: the budget of tests/test_compare.py; a checkpoint at the start of PPO and at its end
