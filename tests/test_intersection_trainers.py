@@ -157,7 +157,13 @@ def test_report_draws_the_intersection_figures(tmp_path):
     report.evaluate(10, collector, force=True)
     summary = report.finish(collector)
     figures = {p.name for p in (run.path / "figures").iterdir()}
-    assert figures == {"reward_curves.png", "speeds.png", "style_rush.png", "style_collision.png"}
+    assert figures == {
+        "reward_curves.png",
+        "speeds.png",
+        "style_rush.png",
+        "style_collision.png",
+        "timeline.png",
+    }
     assert summary["routes"] == ["rush", "rush", "collision", "collision"]
     assert summary["final"]["collision_rate"] == 0.5
     assert json.loads((run.path / "summary.json").read_text())["final"]["style_rush"] == 2

@@ -164,6 +164,7 @@ def test_htse_point_runs_end_to_end_and_resumes(tmp_path):
         "best_trajectories.png",
         "reward_curves.png",
         "selection_snapshots.png",
+        "timeline.png",
     }
     assert {p.name for p in (run / "checkpoints").iterdir()} == {
         "embedding_model.pt", "embedding_model.pt.sha256", "last.pt", "last.pt.sha256", "last.pt.prev",
@@ -306,7 +307,9 @@ def test_dvd_ppo_runs_end_to_end_and_resumes(tmp_path):
     assert run.name.startswith("dvd_ppo_point-")
     for name in ["config.json", "metrics.csv", "eval.csv", "summary.json", "checkpoints/last.pt", "zoo.pt"]:
         assert (run / name).exists(), name
-    assert {p.name for p in (run / "figures").iterdir()} == {"best_trajectories.png", "reward_curves.png"}
+    assert {p.name for p in (run / "figures").iterdir()} == {
+        "best_trajectories.png", "reward_curves.png", "timeline.png"
+    }  # fmt: skip
     header = (run / "metrics.csv").read_text().splitlines()[0].split(",")
     assert {"train/dvd_lambda", "train/log_det", "train/kernel_mean", "train/loss_diversity"} <= set(header)
     summary = json.loads((run / "summary.json").read_text())
@@ -339,7 +342,7 @@ def test_qd_ppo_maze_runs_end_to_end_with_a_selection_every_iteration(tmp_path):
     (run,) = tmp_path.iterdir()
     assert run.name.startswith("qd_ppo_maze-")
     assert {p.name for p in (run / "figures").iterdir()} == {
-        "best_trajectories.png", "reward_curves.png", "selection_snapshots.png"
+        "best_trajectories.png", "reward_curves.png", "selection_snapshots.png", "timeline.png"
     }  # fmt: skip
     selections = json.loads((run / "selections.json").read_text())
     assert [s["iteration"] for s in selections] == [1, 2, 3]
@@ -384,6 +387,7 @@ def test_htse_intersection_runs_end_to_end_and_resumes(tmp_path):
     assert {f"style_{name}.png" for name in summary["routes"]} == figures - {
         "reward_curves.png",
         "speeds.png",
+        "timeline.png",
     }
     assert (
         set(summary["routes"]) <= {"rush", "wait", "cruise", "collision", "stall"}
