@@ -7,12 +7,13 @@ environment (:class:`~torchrl_htse.envs.NavigationGymEnv`) step through this cla
 
 from __future__ import annotations
 
-import os
 from typing import Literal
 
 import mujoco
 import numpy as np
 from mujoco import rollout as mj_rollout
+
+from torchrl_htse._cores import usable_cores
 
 from ._layout import NavigationLayout
 from ._mjcf import TIMESTEP, navigation_model
@@ -43,8 +44,9 @@ def navigation_reward(position: np.ndarray, goal: np.ndarray, kind: str = "squar
 
 
 def default_nthread(num_envs: int) -> int:
-    """Threads for ``mujoco.rollout``: one below 256 copies (threading costs more than it gains), else all cores."""
-    return 1 if num_envs < 256 else max(1, min(os.cpu_count() or 1, 8))
+    """Threads for ``mujoco.rollout``: one below 256 copies (threading costs more than it gains), else the
+    cores this process may use (:func:`~torchrl_htse._cores.usable_cores`), at most 8."""
+    return 1 if num_envs < 256 else max(1, min(usable_cores(), 8))
 
 
 class PointMassSimulator:

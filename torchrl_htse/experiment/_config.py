@@ -15,6 +15,7 @@ from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any, ClassVar, TypeVar
 
+from torchrl_htse._cores import affinity_cores
 from torchrl_htse.experiment._threads import MAX_DEFAULT_TRAIN_THREADS, usable_cores
 from torchrl_htse.population import PPO_DEFAULTS
 from torchrl_htse.tasks import Task, resolve_task
@@ -99,11 +100,13 @@ class PopulationConfig:
     ray: str | None = None
     """collect on Ray workers: 'local' (a cluster on this machine), or the address of a running cluster
     (auto, host:6379, ray://host:10001)"""
+    threads: int | None = None
+    """CPU cores this run may use, for every thread count the library picks (torch's gradient steps, MuJoCo's
+    native rollout); default: the TORCHRL_HTSE_THREADS environment variable, else OMP_NUM_THREADS, else the
+    process's affinity mask, and never more than that mask. Two runs on one machine: give each its share"""
     train_threads: int | None = None
     """torch threads of the gradient steps (PPO updates, the embedding model's fit; collection keeps one);
-    default: the usable cores (OMP_NUM_THREADS, else the affinity mask), at most 4, when collection runs in
-    this process, else 1. Several runs started by hand on one machine: give each 1 (more threads than
-    cores stall every parallel step; a study sets OMP_NUM_THREADS for its runs)"""
+    default: the run's cores (threads), at most 4, when collection runs in this process, else 1"""
     eval_interval: int = 10
     """iterations between deterministic evaluations of all agents"""
     checkpoint_interval: int = 10
@@ -140,7 +143,7 @@ class PopulationConfig:
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
             raise ValueError(f"seed must be an int >= 0, got {self.seed!r}")
         require_positive_ints(self, "collector_workers")
-        require_positive_ints(self, "train_threads", allow_none=True)
+        require_positive_ints(self, "threads", "train_threads", allow_none=True)
         if self.envs_per_agent % self.collector_workers:
             raise ValueError(
                 f"collector_workers must divide envs_per_agent = {self.envs_per_agent} (each worker steps "
@@ -178,7 +181,8 @@ class PopulationConfig:
             return self.train_threads
         if self.collector_workers > 1 or self.ray is not None:
             return 1
-        return min(usable_cores(), MAX_DEFAULT_TRAIN_THREADS)
+        cores = usable_cores() if self.threads is None else min(self.threads, affinity_cores())
+        return min(cores, MAX_DEFAULT_TRAIN_THREADS)
 
     @property
     def task(self) -> Task:

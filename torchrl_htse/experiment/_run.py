@@ -15,6 +15,8 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from torchrl_htse._cores import THREADS_ENV
+
 from ._config import PopulationConfig, config_from_dict
 from ._rundir import RunDirectory, read_json, truncate_rows
 from ._threads import torch_threads
@@ -74,6 +76,7 @@ class RecipeRun:
                 )
             saved["resume"] = str(path)
             saved["progress"] = cfg.progress
+            saved["threads"] = cfg.threads  # the machine's, not the run's: a resume elsewhere takes its own
             cfg = config_from_dict(type(cfg), saved)
             cfg.validate()
             self.dir = RunDirectory(path.parent, path.name, exact_name=True)
@@ -90,6 +93,10 @@ class RecipeRun:
         self.started = time.perf_counter()
         #: wall seconds per timed part of this process's run (:meth:`timed`; ``collect`` from :meth:`iterations`)
         self.seconds: dict[str, float] = {}
+        # --threads caps every thread count the library picks while the run lasts, its workers' too
+        self._threads_before = os.environ.get(THREADS_ENV)
+        if cfg.threads is not None:
+            os.environ[THREADS_ENV] = str(cfg.threads)
 
     def __enter__(self) -> RecipeRun:
         return self
@@ -261,6 +268,11 @@ class RecipeRun:
         }
 
     def close(self) -> None:
+        if self.cfg.threads is not None:  # the process's own cap again
+            if self._threads_before is None:
+                os.environ.pop(THREADS_ENV, None)
+            else:
+                os.environ[THREADS_ENV] = self._threads_before
         if self._bar is not None:
             self._bar.close()
         if self._wandb is not None:
