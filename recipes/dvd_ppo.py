@@ -26,9 +26,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import torchrl_htse  # noqa: F401  first: idle OpenMP threads then sleep (docs/performance.md)
-
-# isort: split
 import torch
 
 from torchrl_htse.baselines.dvd import DVD_SELECTION, DvDConfig, DvDLambda, make_dvd_population

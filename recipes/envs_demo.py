@@ -14,9 +14,6 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-import torchrl_htse  # noqa: F401  first: idle OpenMP threads then sleep (docs/performance.md)
-
-# isort: split
 import torch
 import tyro
 from tqdm import tqdm

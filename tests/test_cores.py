@@ -3,34 +3,68 @@
 from __future__ import annotations
 
 import os
-import subprocess
-import sys
 
 import pytest
 
+from torchrl_htse import _cores
 from torchrl_htse._cores import THREADS_ENV, affinity_cores, usable_cores
 from torchrl_htse.envs._simulator import default_nthread
 from torchrl_htse.experiment import RecipeRun
 from torchrl_htse.htse import HTSEConfig
 
 
-def policy_after(code: str, **env: str) -> str:
-    """``OMP_WAIT_POLICY`` (and what ``code`` prints) in a fresh interpreter with ``env`` set."""
-    clean = {k: v for k, v in os.environ.items() if k != "OMP_WAIT_POLICY"}
-    result = subprocess.run(
-        [sys.executable, "-c", code + "\nimport os; print(os.environ.get('OMP_WAIT_POLICY'))"],
-        capture_output=True, text=True, timeout=120, check=True, env={**clean, **env},
-    )  # fmt: skip
-    return result.stdout.split()[-1]
+class FakeClock:
+    """Machine-wide busy seconds, this process's seconds and the time, moved by hand."""
+
+    def __init__(self, monkeypatch):
+        self.now, self.busy, self.own = 0.0, 0.0, 0.0
+        monkeypatch.setattr(_cores.time, "monotonic", lambda: self.now)
+        monkeypatch.setattr(_cores.time, "sleep", self.sleep)
+        monkeypatch.setattr(_cores, "_busy_seconds", lambda: self.busy)
+        monkeypatch.setattr(_cores, "_own_seconds", lambda: self.own)
+
+    def sleep(self, seconds: float) -> None:  # the first window is waited out idle: the others keep going
+        self.advance(seconds, own_cores=0.0, other_cores=self.others_while_asleep)
+
+    others_while_asleep = 0.0
+
+    def advance(self, seconds: float, own_cores: float, other_cores: float) -> None:
+        self.now += seconds
+        self.own += own_cores * seconds
+        self.busy += (own_cores + other_cores) * seconds
 
 
-def test_importing_the_library_before_torch_makes_idle_openmp_threads_sleep():
-    assert policy_after("import torchrl_htse") == "PASSIVE"
-    assert policy_after("import torchrl_htse", OMP_WAIT_POLICY="active") == "active", (
-        "the user's choice stays"
-    )
-    # too late once torch is loaded: nothing is claimed that would not take effect
-    assert policy_after("import torch, torchrl_htse") == "None"
+def test_a_gradient_step_takes_the_cores_other_processes_leave_free(monkeypatch):
+    monkeypatch.setenv(THREADS_ENV, "4")
+    monkeypatch.setattr(_cores, "affinity_cores", lambda: 4)
+    clock = FakeClock(monkeypatch)
+    share = _cores.CoreShare(min_interval=0.25)
+    clock.advance(1.0, own_cores=2.0, other_cores=0.0)  # alone, busy on two threads of its own
+    assert share.threads(4) == 4 and share.threads(2) == 2
+    clock.advance(1.0, own_cores=1.0, other_cores=1.0)  # another run took a core
+    assert share.threads(4) == 3
+    clock.advance(1.0, own_cores=1.0, other_cores=3.6)  # the machine is full: one thread, never none
+    assert share.threads(4) == 1
+    clock.advance(0.1, own_cores=1.0, other_cores=0.0)  # too short a window: the last estimate holds
+    assert share.threads(4) == 1
+    clock.advance(0.5, own_cores=1.0, other_cores=0.0)
+    assert share.threads(4) == 4, "the others stopped"
+
+
+def test_the_first_step_waits_for_a_measurement_instead_of_starting_on_busy_cores(monkeypatch):
+    monkeypatch.setenv(THREADS_ENV, "2")
+    monkeypatch.setattr(_cores, "affinity_cores", lambda: 2)
+    clock = FakeClock(monkeypatch)
+    clock.others_while_asleep = 1.0  # another run holds a core
+    share = _cores.CoreShare(min_interval=0.25)
+    clock.advance(0.05, own_cores=1.0, other_cores=1.0)
+    assert share.threads(2) == 1 and clock.now == pytest.approx(0.25)
+    assert share.threads(1) == 1
+
+
+def test_without_proc_stat_the_wanted_threads_are_taken(monkeypatch):
+    monkeypatch.setattr(_cores, "_busy_seconds", lambda: None)
+    assert _cores.CoreShare().threads(3) == 3
 
 
 def test_usable_cores_takes_the_librarys_variable_then_openmps_and_never_more_than_the_affinity_mask(

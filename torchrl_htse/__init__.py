@@ -16,8 +16,4 @@ HTSE (hierarchical trajectory-space exploration) and its baselines, as TorchRL p
 
 from __future__ import annotations
 
-from torchrl_htse._cores import passive_openmp_waits
-
-passive_openmp_waits()  # before anything here imports torch: idle OpenMP threads sleep (see _cores)
-
 __version__ = "0.1.0.dev0"

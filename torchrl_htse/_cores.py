@@ -1,10 +1,11 @@
-"""How many CPU cores this process may use, and OpenMP's waiting policy (no torch import: read before torch)."""
+"""How many CPU cores this process may use, and how many of them are free (no torch import: the study driver reads it too)."""
 
 from __future__ import annotations
 
 import os
+import time
 
-__all__ = ["THREADS_ENV", "passive_openmp_waits", "usable_cores"]
+__all__ = ["THREADS_ENV", "CoreShare", "affinity_cores", "usable_cores"]
 
 #: The environment variable that caps the cores every run of this process (and its workers) uses.
 THREADS_ENV = "TORCHRL_HTSE_THREADS"
@@ -41,20 +42,69 @@ def usable_cores() -> int:
     return cores if limit is None else min(limit, cores)
 
 
-def passive_openmp_waits() -> bool:
-    """Makes OpenMP's idle threads sleep instead of spinning, unless the user chose a policy; before torch loads.
+def _busy_seconds() -> float | None:
+    """CPU seconds every core of the machine has been busy since boot (``/proc/stat``), or None off Linux."""
+    try:
+        with open("/proc/stat") as stat:
+            fields = [int(v) for v in stat.readline().split()[1:9]]
+    except (OSError, ValueError):
+        return None
+    idle = fields[3] + fields[4]  # idle, iowait
+    return (sum(fields) - idle) / os.sysconf("SC_CLK_TCK")
 
-    torch's OpenMP runtime reads ``OMP_WAIT_POLICY`` once, when it loads. Its default lets a thread that
-    finished its share of a parallel loop spin, which starves the other processes of a busy machine (the
-    figures are in ``docs/performance.md``). :mod:`torchrl_htse` calls this when imported, so it takes
-    effect where that import comes before torch's, as in the recipes. Returns whether the passive policy
-    is the one in force.
+
+def _own_seconds() -> float:
+    """CPU seconds this process (all its threads) has used."""
+    times = os.times()
+    return times.user + times.system
+
+
+class CoreShare:
+    """How many threads a gradient step should take now: its cores, less those other processes kept busy lately.
+
+    Each :meth:`threads` call compares the machine's busy CPU time (``/proc/stat``) with this process's own
+    since the previous call: what other processes used, in cores, is taken off ``cores``. Alone on the
+    machine a run gets all its cores; beside another CPU-bound run it steps down to what is left (at least
+    one thread), so two runs share the machine instead of stalling each other's parallel loops. Decisions
+    hold for ``min_interval`` seconds; where ``/proc/stat`` does not exist the wanted count is returned.
+
+    Args:
+        min_interval: the shortest window the other processes' load is measured over.
+
+    Examples:
+        >>> share = CoreShare()
+        >>> 1 <= share.threads(2) <= 2
+        True
+        >>> share.threads(1)
+        1
     """
-    import sys
 
-    if "OMP_WAIT_POLICY" in os.environ:
-        return os.environ["OMP_WAIT_POLICY"].upper() == "PASSIVE"
-    if "torch" in sys.modules:  # too late: its OpenMP runtime has read the environment already
-        return False
-    os.environ["OMP_WAIT_POLICY"] = "PASSIVE"
-    return True
+    def __init__(self, min_interval: float = 0.25) -> None:
+        self.min_interval = min_interval
+        self._last = (time.monotonic(), _busy_seconds(), _own_seconds())
+        self._others: float | None = None  #: cores other processes kept busy in the last window
+
+    @property
+    def others(self) -> float | None:
+        """Cores other processes kept busy in the last measured window (None before the first)."""
+        return self._others
+
+    def threads(self, wanted: int) -> int:
+        """At most ``wanted`` threads, fewer when other processes hold some of this run's cores.
+
+        The first call waits out the rest of the first window (at most ``min_interval``), so that no
+        parallel step starts on cores another process holds.
+        """
+        if wanted <= 1 or self._last[1] is None:
+            return wanted
+        then, busy_then, own_then = self._last
+        if self._others is None and time.monotonic() - then < self.min_interval:
+            time.sleep(max(0.0, self.min_interval - (time.monotonic() - then)))
+        now, busy, own = time.monotonic(), _busy_seconds(), _own_seconds()
+        if busy is None:
+            return wanted
+        if now - then >= self.min_interval:
+            self._others = max(0.0, (busy - busy_then) - (own - own_then)) / (now - then)
+            self._last = (now, busy, own)
+        free = usable_cores() - (self._others or 0.0)
+        return max(1, min(wanted, int(free + 0.5)))

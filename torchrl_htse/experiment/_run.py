@@ -15,7 +15,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from torchrl_htse._cores import THREADS_ENV
+from torchrl_htse._cores import THREADS_ENV, CoreShare
 
 from ._config import PopulationConfig, config_from_dict
 from ._rundir import RunDirectory, read_json, truncate_rows
@@ -93,6 +93,8 @@ class RecipeRun:
         self.started = time.perf_counter()
         #: wall seconds per timed part of this process's run (:meth:`timed`; ``collect`` from :meth:`iterations`)
         self.seconds: dict[str, float] = {}
+        #: steps the gradient steps' threads down while other processes keep some of the run's cores busy
+        self.cores = CoreShare()
         # --threads caps every thread count the library picks while the run lasts, its workers' too
         self._threads_before = os.environ.get(THREADS_ENV)
         if cfg.threads is not None:
@@ -239,7 +241,8 @@ class RecipeRun:
 
     @contextmanager
     def timed(self, name: str, *, threads: int | None = None) -> Iterator[None]:
-        """Adds the block's wall time to ``seconds[name]``; with ``threads``, runs it on that many torch threads.
+        """Adds the block's wall time to ``seconds[name]``; with ``threads``, runs it on that many torch threads,
+        or fewer while other processes keep some of the run's cores busy (:class:`~torchrl_htse._cores.CoreShare`).
 
         Examples:
             >>> import tempfile
@@ -255,7 +258,7 @@ class RecipeRun:
             if threads is None:
                 yield
             else:
-                with torch_threads(threads):
+                with torch_threads(self.cores.threads(threads)):
                     yield
         finally:
             self.seconds[name] = self.seconds.get(name, 0.0) + time.perf_counter() - start

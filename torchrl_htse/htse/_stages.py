@@ -31,8 +31,8 @@ def collect_trajectory_dataset(cfg: HTSEConfig, run: RecipeRun) -> TrajectoryDat
     bar = run.progress(0, cfg.data_frames, "1/3 data policy")
     step = 0
     while frames < cfg.data_frames:
-        # novelty distances and PPO split across cores; the physics steps in between are single-threaded
-        # below 256 copies (default_nthread), so they do not compete with torch's threads
+        # novelty distances and PPO split across the free cores; the physics steps in between are
+        # single-threaded below 256 copies (default_nthread), so they do not compete with torch's threads
         with run.timed("data", threads=cfg.training_threads()):
             stats = policy.step()
         frames += int(stats["frames"])
@@ -63,8 +63,7 @@ def fit_embedding_model(
     loss = TrajectoryEmbeddingLoss(vae, z_actor, contrastive_coef=cfg.alpha, temperature=cfg.temperature)
     optimizer = torch.optim.Adam(loss.parameters(), lr=cfg.embedding_lr)
     bar = run.progress(0, cfg.embedding_steps, "2/3 embedding model")
-    with run.timed("embedding", threads=cfg.training_threads()):  # LSTM steps split across cores
-        _fit(cfg, dataset, loss, optimizer, run, bar)
+    _fit(cfg, dataset, loss, optimizer, run, bar)
     bar.close()
     return vae, z_actor
 
@@ -77,21 +76,23 @@ def _fit(
     run: RecipeRun,
     bar: tqdm,
 ) -> None:
-    """The embedding model's gradient steps, logged every 25 steps."""
+    """The embedding model's gradient steps, logged every 25 steps; each step's threads are chosen anew."""
+    threads = cfg.training_threads()
     for step in range(1, cfg.embedding_steps + 1):
-        out = loss(dataset.sample(cfg.embedding_batch))
-        terms = {k: out[k] for k in out.keys() if k.startswith("loss_")}
-        total = sum(terms.values())
-        if not torch.isfinite(total):
-            raise NonFiniteError(
-                f"embedding model: the loss is NaN or inf at step {step} "
-                f"({ {k: v.item() for k, v in terms.items()} }); a NaN in the trajectory data, or embedding_lr too large?",
-                [],
-            )
-        optimizer.zero_grad()
-        total.backward()
-        torch.nn.utils.clip_grad_norm_(loss.parameters(), 10.0)
-        optimizer.step()
+        with run.timed("embedding", threads=threads):  # LSTM steps split across the free cores
+            out = loss(dataset.sample(cfg.embedding_batch))
+            terms = {k: out[k] for k in out.keys() if k.startswith("loss_")}
+            total = sum(terms.values())
+            if not torch.isfinite(total):
+                raise NonFiniteError(
+                    f"embedding model: the loss is NaN or inf at step {step} "
+                    f"({ {k: v.item() for k, v in terms.items()} }); a NaN in the trajectory data, or embedding_lr too large?",
+                    [],
+                )
+            optimizer.zero_grad()
+            total.backward()
+            torch.nn.utils.clip_grad_norm_(loss.parameters(), 10.0)
+            optimizer.step()
         bar.update(1)
         if step % 25 == 0 or step == cfg.embedding_steps:
             row = {f"embedding/{k}": v.item() for k, v in terms.items()}
