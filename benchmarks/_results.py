@@ -31,8 +31,11 @@ def git_commit() -> str:
     return source_commit(ROOT)
 
 
-def write_results(path: Path, benchmark: str, rows: Any, **settings: Any) -> Path:
-    """Write ``rows`` with the benchmark's name, its settings, the commit and the machine to ``path``, and its page."""
+def write_results(
+    path: Path, benchmark: str, rows: Any, *, rows_key: str = "results", **settings: Any
+) -> Path:
+    """Write ``rows`` (under ``rows_key``) with the benchmark's name, its settings, the commit and the machine to
+    ``path``, and its page."""
     payload = {
         "benchmark": benchmark,
         "commit": settings.pop("commit", None) or git_commit(),
@@ -43,7 +46,7 @@ def write_results(path: Path, benchmark: str, rows: Any, **settings: Any) -> Pat
             "processor": platform.processor() or platform.machine(),
             "python": platform.python_version(),
         },
-        "results": rows,
+        rows_key: rows,
     }
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(payload, indent=2) + "\n")

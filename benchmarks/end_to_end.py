@@ -7,9 +7,11 @@ selections, and the process's total) and the final population (success rate, suc
 median return). ``--from-runs DIR ...`` reads finished run directories instead of running.
 
 Prints a table and writes ``benchmarks/results/end_to_end_<task>.json`` (the goal of the speed work:
-the default POINT run in at most 6 minutes on 2 cores).
+the default POINT run in at most 5 minutes on 2 cores). ``--busy`` runs the first seed alone and then two
+copies of it at once, as two users of one machine would, and writes each part's time together over alone
+to ``benchmarks/results/end_to_end_<task>_busy.json`` (the goal: at most 2.2x).
 
-Run: ``python benchmarks/end_to_end.py [--recipe htse_point] [--env point] [--seeds 0 1 2]``
+Run: ``python benchmarks/end_to_end.py [--recipe htse_point] [--env point] [--seeds 0 1 2] [--busy]``
 """
 
 from __future__ import annotations
@@ -29,14 +31,42 @@ RESULTS = Path(__file__).parent / "results"
 PARTS = ("data", "embedding", "collect", "update", "evaluate", "selection")
 
 
+def start_recipe(recipe: str, env: str, seed: int, folder: Path, extra: list[str]) -> subprocess.Popen:
+    """Starts the recipe in its own process, writing its run directory under ``folder``."""
+    command = [sys.executable, str(ROOT / "recipes" / f"{recipe}.py"), "--env", env, "--seed", str(seed)]
+    command += ["--runs", str(folder), "--no-progress", *extra]
+    return subprocess.Popen(command)
+
+
+def finished_run(process: subprocess.Popen, folder: Path) -> Path:
+    """Waits for a recipe started by :func:`start_recipe`; returns its run directory."""
+    if process.wait() != 0:
+        raise RuntimeError(f"{' '.join(map(str, process.args))} failed with exit code {process.returncode}")
+    (run_dir,) = [p for p in folder.iterdir() if (p / "summary.json").exists()]
+    return run_dir
+
+
 def run_recipe(recipe: str, env: str, seed: int, runs: Path, extra: list[str]) -> Path:
     """Runs the recipe once; returns its run directory."""
     folder = runs / f"seed{seed}"
-    command = [sys.executable, str(ROOT / "recipes" / f"{recipe}.py"), "--env", env, "--seed", str(seed)]
-    command += ["--runs", str(folder), "--no-progress", *extra]
-    subprocess.run(command, check=True)
-    (run_dir,) = [p for p in folder.iterdir() if (p / "summary.json").exists()]
-    return run_dir
+    return finished_run(start_recipe(recipe, env, seed, folder, extra), folder)
+
+
+def busy_rows(recipe: str, env: str, seed: int, runs: Path, extra: list[str]) -> tuple[list[dict], dict]:
+    """The recipe alone, then two copies of it at once: their rows and each part's time together over alone."""
+    alone = row_of(run_recipe(recipe, env, seed, runs / "alone", extra))
+    folders = [runs / "together" / f"copy{i}" for i in (0, 1)]
+    processes = [start_recipe(recipe, env, seed, folder, extra) for folder in folders]
+    together = [row_of(finished_run(p, f)) for p, f in zip(processes, folders, strict=True)]
+    rows = [{"mode": "alone", **alone}] + [
+        {"mode": f"together, copy {i}", **r} for i, r in enumerate(together)
+    ]
+    ratios = {}
+    for part in (*PARTS, "total"):
+        key = f"{part}_s"
+        if alone.get(key):
+            ratios[part] = max(r[key] for r in together) / alone[key]
+    return rows, ratios
 
 
 def row_of(run_dir: Path) -> dict:
@@ -71,7 +101,24 @@ def main() -> None:
     parser.add_argument(
         "--commit", default=None, help="with --from-runs: the commit they ran at (default: now)"
     )
+    parser.add_argument(
+        "--busy",
+        action="store_true",
+        help="the first seed alone, then two copies of it at once: writes results/end_to_end_<env>_busy.json "
+        "with each part's time together over alone (goal: at most 2.2)",
+    )
     args, extra = parser.parse_known_args()
+    if args.busy:
+        runs = Path(tempfile.mkdtemp(prefix="end_to_end-busy-"))
+        rows, ratios = busy_rows(args.recipe, args.env, args.seeds[0], runs, extra)
+        for part, ratio in ratios.items():
+            print(f"{part:>10}: {ratio:.2f}x its time alone with a second copy running")
+        write_results(
+            args.out or RESULTS / f"end_to_end_{args.env}_busy.json", "end_to_end_busy", rows,
+            recipe=args.recipe, env=args.env, cores=usable_cores(), extra_args=extra,
+            goal="every part at most 2.2x its time alone", together_over_alone=ratios,
+        )  # fmt: skip
+        return
     if args.from_runs:
         run_dirs = list(args.from_runs)
     else:
