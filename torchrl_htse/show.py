@@ -45,9 +45,9 @@ from typing import Any
 
 import torch
 
-from torchrl_htse.experiment import Evaluation
+from torchrl_htse.experiment import TIMELINE, Evaluation, read_timeline, timeline_summary
 from torchrl_htse.experiment._rundir import read_json
-from torchrl_htse.experiment._timeline import TIMELINE, format_changes, read_timeline, timeline_summary
+from torchrl_htse.experiment._timeline import format_changes
 from torchrl_htse.objectives import trajectory_distance
 from torchrl_htse.plotting import plot_best_trajectories, plot_reward_curves, plot_timeline, save_figure
 from torchrl_htse.tasks import Task

@@ -10,6 +10,8 @@
   :class:`RunDirectory`, the folder itself.
 * :class:`PopulationReport`: evaluation rows, selection records, figures and summary.
 * :class:`Selector`, :class:`SelectionRecord`: the protocol of the algorithms that select.
+* :func:`read_timeline`, :func:`timeline_summary`: a run's ``timeline.csv`` (every evaluated agent, its route,
+  success and lineage) and what it says of the routes found and kept.
 * :func:`torch_threads`: torch's thread count for one phase (one beside the physics, more for gradient steps).
 """
 
@@ -23,8 +25,10 @@ from ._run import RecipeRun, rng_state, seed_everything, set_rng_state
 from ._rundir import RunDirectory, atomic_write_bytes, truncate_rows
 from ._selection import SelectionRecord, Selector
 from ._threads import torch_threads, usable_cores
+from ._timeline import TIMELINE, read_timeline, timeline_summary
 
 __all__ = [
+    "TIMELINE",
     "Evaluation",
     "Population",
     "PopulationConfig",
@@ -42,11 +46,13 @@ __all__ = [
     "make_policy_nets",
     "make_population",
     "parse_config",
+    "read_timeline",
     "require_positive",
     "require_positive_ints",
     "rng_state",
     "seed_everything",
     "set_rng_state",
+    "timeline_summary",
     "torch_threads",
     "truncate_rows",
     "usable_cores",

@@ -7,7 +7,12 @@ from typing import Any, Protocol, runtime_checkable
 
 @runtime_checkable
 class SelectionRecord(Protocol):
-    """What one selection leaves in the run directory (``selections.json`` and ``selections.csv``)."""
+    """What one selection leaves in the run directory (``selections.json`` and ``selections.csv``).
+
+    A record may also have ``restored`` (slots that received an agent kept at an earlier selection, as
+    HTSE's elitist selection gives back) and ``recall`` (True for a final recall); the run's timeline reads
+    them where they exist (:mod:`torchrl_htse.experiment._timeline`).
+    """
 
     iteration: int
     kept: list[int]  #: slots whose agent stays
