@@ -18,7 +18,13 @@ import torch
 from tensordict import TensorDict
 
 from torchrl_htse.experiment import PopulationReport, RecipeRun
-from torchrl_htse.experiment._timeline import TIMELINE, read_timeline, timeline_summary
+from torchrl_htse.experiment._timeline import (
+    SPAN_ENDS,
+    TIMELINE,
+    read_timeline,
+    success_spans,
+    timeline_summary,
+)
 from torchrl_htse.htse import HTSEConfig
 from torchrl_htse.tasks import POINT
 
@@ -334,3 +340,33 @@ def test_retention_counts_the_successful_route_classes_ever_found_and_still_held
     assert nothing["successful_route_classes_ever"] == 0 and nothing["retention"] is None
     no_routes = timeline_summary([row(10, 0, None, True), row(20, 0, None, False)])
     assert no_routes["successful_route_classes_ever"] is None and no_routes["evaluations_with_success"] == 1
+
+
+def test_success_spans_say_what_ended_each_stretch_at_the_goal():
+    def row(i, agent, success, born=0, route="above"):
+        return {
+            "iteration": i,
+            "phase": "eval",
+            "agent": agent,
+            "success": success,
+            "route": route,
+            "born": born,
+        }
+
+    rows = [
+        # slot 0: at the goal 10-20, lost in training by 30, back at 40, kept at the selection after 40, lost by 50
+        row(10, 0, True), row(20, 0, True), row(30, 0, False), row(40, 0, True), row(50, 0, False),
+        row(60, 0, False),
+        # slot 1: at the goal at 20, replaced by the selection after 40, the new agent at the goal to the end
+        row(10, 1, False), row(20, 1, True), row(30, 1, True), row(40, 1, True), row(50, 1, True, born=45),
+        row(60, 1, True, born=45),
+        {**row(60, 1, False, born=60), "phase": "post"},  # not the trained population: ignored
+    ]  # fmt: skip
+    spans = success_spans(rows, selections=[45])
+    assert [(s["agent"], s["start"], s["stop"], s["evaluations"], s["end"], s["back"]) for s in spans] == [
+        (0, 10, 20, 2, "training", True),
+        (0, 40, 40, 1, "kept, then lost", False),
+        (1, 20, 40, 3, "replaced", False),
+        (1, 50, 60, 2, "end", False),
+    ]
+    assert set(SPAN_ENDS) >= {s["end"] for s in spans}

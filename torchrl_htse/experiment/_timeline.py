@@ -321,3 +321,79 @@ def format_changes(rows: Sequence[dict[str, Any]]) -> str:
             parts.append(text)
         lines.append(f"agent {agent}: " + "; ".join(parts))
     return "\n".join(lines)
+
+
+#: How a stretch of evaluations at the goal ended (:func:`success_spans`): ``training``: the same agent, with
+#: no selection in between, no longer at the goal; ``kept, then lost``: a selection kept it, the training
+#: after lost it before the next evaluation; ``replaced``: a selection put another agent in its slot;
+#: ``end``: the run ended with it at the goal.
+SPAN_ENDS = ("training", "kept, then lost", "replaced", "end")
+
+
+def success_spans(rows: Sequence[dict[str, Any]], selections: Sequence[int] = ()) -> list[dict[str, Any]]:
+    """Every stretch of consecutive evaluations (``eval`` rows) in which one agent of a slot was at the goal.
+
+    Each span has its ``agent`` slot, ``start`` and ``stop`` iteration, ``evaluations`` (how many), its
+    ``route``, how it ended (``end``: one of :data:`SPAN_ENDS`, ``selections`` being the iterations selections
+    followed) and ``back``: whether that agent was at the goal again at the evaluation after the loss (a
+    route training lost and found again, not evaluation noise: evaluations are deterministic).
+
+    Examples:
+        >>> def row(i, agent, success, born=0):
+        ...     return {"iteration": i, "phase": "eval", "agent": agent, "success": success, "route": "a",
+        ...             "born": born}
+        >>> rows = [row(10, 0, True), row(20, 0, False), row(30, 0, True), row(40, 0, True, born=35)]
+        >>> [(s["start"], s["stop"], s["end"], s["back"]) for s in success_spans(rows, selections=[35])]
+        [(10, 10, 'training', True), (30, 30, 'replaced', False), (40, 40, 'end', False)]
+    """
+    trained = {(r["iteration"], r["agent"]): r for r in rows if r["phase"] == "eval"}
+    iterations = sorted({i for i, _ in trained})
+    spans = []
+    for agent in sorted({a for _, a in trained}):
+        column = [trained.get((i, agent)) for i in iterations]
+        k = 0
+        while k < len(column):
+            first = column[k]
+            if first is None or not first["success"]:
+                k += 1
+                continue
+            start = k
+            while k + 1 < len(column) and _same_agent_at_goal(first, column[k + 1]):
+                k += 1
+            spans.append(_span(agent, column, iterations, start, k, selections))
+            k += 1
+    return spans
+
+
+def _same_agent_at_goal(first: dict[str, Any], row: dict[str, Any] | None) -> bool:
+    return row is not None and bool(row["success"]) and row["born"] == first["born"]
+
+
+def _span(
+    agent: int,
+    column: list[dict[str, Any] | None],
+    iterations: list[int],
+    start: int,
+    stop: int,
+    selections: Sequence[int],
+) -> dict[str, Any]:
+    first, after = column[start], column[stop + 1] if stop + 1 < len(column) else None
+    if after is None:
+        end = "end"
+    elif after["born"] != first["born"]:
+        end = "replaced"
+    elif any(iterations[stop] <= s < iterations[stop + 1] for s in selections):
+        end = "kept, then lost"
+    else:
+        end = "training"
+    again = column[stop + 2] if stop + 2 < len(column) else None
+    back = end in ("training", "kept, then lost") and _same_agent_at_goal(first, again)
+    return {
+        "agent": agent,
+        "start": iterations[start],
+        "stop": iterations[stop],
+        "evaluations": stop - start + 1,
+        "route": first["route"],
+        "end": end,
+        "back": back,
+    }
