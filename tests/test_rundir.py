@@ -121,3 +121,28 @@ def test_reward_curves_mark_mutations():
     )
     with pytest.raises(ValueError, match="returns"):
         plot_reward_curves(torch.arange(3), torch.rand(4, 2))
+
+
+def test_json_list_writer_writes_what_json_dumps_does_and_serialises_each_record_once(tmp_path):
+    from torchrl_htse.experiment._rundir import JSONListWriter
+
+    calls = []
+
+    def to_dict(record):
+        calls.append(record["i"])
+        return record
+
+    path = tmp_path / "events.json"
+    writer = JSONListWriter(path)
+    writer.write([], to_dict)
+    assert json.loads(path.read_text()) == []
+    events = []
+    for i in range(4):
+        events.append({"i": i, "kept": [0, i], "nested": {"z": torch.tensor([0.5, i]), "name": "a\nb"}})
+        writer.write(events, to_dict)
+    expected = [{**e, "nested": {"z": e["nested"]["z"].tolist(), "name": "a\nb"}} for e in events]
+    assert path.read_text() == json.dumps(expected, indent=2)
+    assert calls == [0, 1, 2, 3], "each record serialised once"
+    events[1] = {"i": 9, "kept": [], "nested": {}}  # a record replaced (a resume): written anew
+    writer.write(events[:3], to_dict)
+    assert [e["i"] for e in json.loads(path.read_text())] == [0, 9, 2] and calls[-2:] == [9, 2]

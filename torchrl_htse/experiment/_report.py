@@ -22,6 +22,7 @@ from torchrl_htse.tasks import Task
 
 from ._evaluation import Evaluation, evaluate_population
 from ._run import RecipeRun
+from ._rundir import JSONListWriter
 from ._selection import SelectionRecord
 from ._timeline import (
     TIMELINE,
@@ -107,6 +108,7 @@ class PopulationReport:
         self._before: tuple[int, Evaluation, dict[str, Any], Lineage] | None = None
         self._post_phase = "post"  # the phase of the evaluation after this iteration's selection
         self._timeline_checked = False  # rows left from an earlier process at or after this one's are dropped
+        self._selections = JSONListWriter(run.path / "selections.json")  # each event serialised once
 
     def evaluate(self, iteration: int, collector, *, force: bool = False) -> Evaluation | None:
         """Evaluate and log when ``iteration`` is due (or ``force``); returns the evaluation or None.
@@ -213,7 +215,7 @@ class PopulationReport:
         self._post_phase = "recall" if getattr(event, "recall", False) else "post"
         if iteration in self.snapshots:
             self.snapshots[iteration]["mutated"] = mutated
-        self.run.write_json("selections.json", [e.to_dict() for e in events])
+        self._selections.write(events, lambda e: e.to_dict())
         row = {"select/kept": len(event.kept), "select/mutated": len(mutated), **event.scalars}
         if before is not None:
             row.update({f"select/{k}": before.metrics[k] for k in before.task_metrics})

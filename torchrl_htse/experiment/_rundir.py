@@ -13,7 +13,7 @@ import io
 import json
 import os
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -52,6 +52,44 @@ def _jsonable(obj: Any) -> Any:
     if isinstance(obj, torch.Tensor):
         return obj.tolist()
     return obj
+
+
+class JSONListWriter:
+    """Writes a growing list of records as one JSON array, serialising each record once.
+
+    The file is the same text as ``json.dumps(records, indent=2)``; a record already written (the same
+    object at the same place) is not serialised again, so writing the whole list after each new record
+    costs the new record and the write, not the whole history (``selections.json`` after every selection).
+
+    Examples:
+        >>> import json, tempfile
+        >>> path = Path(tempfile.mkdtemp()) / "events.json"
+        >>> events, writer = [{"iteration": 1}], JSONListWriter(path)
+        >>> writer.write(events, lambda e: e)
+        >>> events.append({"iteration": 2, "kept": [0, 1]})
+        >>> writer.write(events, lambda e: e)
+        >>> path.read_text() == json.dumps(events, indent=2)
+        True
+    """
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self._written: list[tuple[Any, str]] = []  # (record, its text as an element of the array)
+
+    def write(self, records: list[Any], to_dict: Callable[[Any], Any]) -> None:
+        """Write ``records`` (each turned into JSON by ``to_dict``) atomically."""
+        texts = []
+        for i, record in enumerate(records):
+            if i < len(self._written) and self._written[i][0] is record:
+                texts.append(self._written[i][1])
+                continue
+            text = json.dumps(_jsonable(to_dict(record)), indent=2).replace("\n", "\n  ")
+            del self._written[i:]
+            self._written.append((record, text))
+            texts.append(text)
+        del self._written[len(records) :]
+        body = "[\n  " + ",\n  ".join(texts) + "\n]" if texts else "[]"
+        atomic_write_bytes(self.path, body.encode())
 
 
 class RunDirectory:
