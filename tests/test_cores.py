@@ -111,3 +111,18 @@ def test_a_runs_threads_cap_its_thread_counts_while_it_lasts(tmp_path, monkeypat
 def test_threads_must_be_a_positive_int(bad, tmp_path):
     with pytest.raises(ValueError, match="threads must be a positive int or None"):
         HTSEConfig(threads=bad, runs=tmp_path).validate()
+
+
+def test_a_runs_gradient_steps_follow_the_share_unless_train_threads_is_set(tmp_path, monkeypatch):
+    import torch
+
+    monkeypatch.setattr(_cores.CoreShare, "threads", lambda self, wanted: 1)  # another process holds a core
+    seen = {}
+    for fixed in (None, 2):
+        run = RecipeRun(HTSEConfig(train_threads=fixed, runs=tmp_path, progress=False), "htse")
+        for _ in range(3):
+            with run.timed("update", threads=2):
+                seen.setdefault(fixed, []).append(torch.get_num_threads())
+        assert run.threads_used == {"update": {seen[fixed][0]: 3}}
+        run.close()
+    assert seen == {None: [1, 1, 1], 2: [2, 2, 2]}, "an explicit train_threads is kept as it is"

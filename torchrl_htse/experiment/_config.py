@@ -106,7 +106,9 @@ class PopulationConfig:
     process's affinity mask, and never more than that mask. Two runs on one machine: give each its share"""
     train_threads: int | None = None
     """torch threads of the gradient steps (PPO updates, the embedding model's fit; collection keeps one);
-    default: the run's cores (threads), at most 4, when collection runs in this process, else 1"""
+    default: the run's cores (threads), at most 4, when collection runs in this process, else 1, and fewer
+    while other processes keep some of those cores busy. Set it for runs that must repeat bit for bit (the
+    thread count changes how floating-point sums are split)"""
     eval_interval: int = 10
     """iterations between deterministic evaluations of all agents"""
     checkpoint_interval: int = 10

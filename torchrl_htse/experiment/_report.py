@@ -275,6 +275,7 @@ class PopulationReport:
             "reached_goal": None if final.reached_goal is None else final.reached_goal.tolist(),
             "wall_time_s": time.perf_counter() - self.started,
             "seconds": self.run.timings(),
+            "threads": self.run.threads_used,  # gradient-step blocks per torch thread count, per part
             "run_dir": str(self.run.path),
             "commit": source_commit(),  # the code that finished the run (a resumed run may have started earlier)
             **timeline_summary(timeline),  # the trained population's routes: ever found and still held

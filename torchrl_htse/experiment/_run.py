@@ -94,7 +94,10 @@ class RecipeRun:
         #: wall seconds per timed part of this process's run (:meth:`timed`; ``collect`` from :meth:`iterations`)
         self.seconds: dict[str, float] = {}
         #: steps the gradient steps' threads down while other processes keep some of the run's cores busy
+        #: (the default threads only: an explicit ``train_threads`` is kept, for runs that must be bit-exact)
         self.cores = CoreShare()
+        #: per timed part, how many of its blocks ran on each thread count
+        self.threads_used: dict[str, dict[int, int]] = {}
         # --threads caps every thread count the library picks while the run lasts, its workers' too
         self._threads_before = os.environ.get(THREADS_ENV)
         if cfg.threads is not None:
@@ -242,7 +245,8 @@ class RecipeRun:
     @contextmanager
     def timed(self, name: str, *, threads: int | None = None) -> Iterator[None]:
         """Adds the block's wall time to ``seconds[name]``; with ``threads``, runs it on that many torch threads,
-        or fewer while other processes keep some of the run's cores busy (:class:`~torchrl_htse._cores.CoreShare`).
+        or, unless the config sets ``train_threads``, fewer while other processes keep some of the run's cores
+        busy (:class:`~torchrl_htse._cores.CoreShare`); :attr:`threads_used` counts the blocks per thread count.
 
         Examples:
             >>> import tempfile
@@ -258,7 +262,11 @@ class RecipeRun:
             if threads is None:
                 yield
             else:
-                with torch_threads(self.cores.threads(threads)):
+                if self.cfg.train_threads is None:
+                    threads = self.cores.threads(threads)
+                used = self.threads_used.setdefault(name, {})
+                used[threads] = used.get(threads, 0) + 1
+                with torch_threads(threads):
                     yield
         finally:
             self.seconds[name] = self.seconds.get(name, 0.0) + time.perf_counter() - start
