@@ -31,7 +31,7 @@ test-slow: $(STAMP)
 	$(PY) -m pytest -n $(TEST_WORKERS) --dist loadgroup --durations=10 -m slow $(ARGS)
 
 lint: $(STAMP)
-	$(PY) -m pip install --quiet ruff
+	$(PY) -m pip install --quiet "ruff==0.17.8"
 	$(PY) -m ruff check torchrl_htse tests benchmarks recipes examples
 	$(PY) -m ruff format --check torchrl_htse tests benchmarks recipes examples
 

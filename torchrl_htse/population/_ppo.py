@@ -90,7 +90,7 @@ class PopulationPPO(nn.Module):
     and :class:`PopulationAdam` keeps per-agent moments and step counts.
 
     Defaults follow the paper's PPO settings (lr 3e-4, minibatch 128, gamma 0.99); the rest are
-    common PPO choices (GAE lambda 0.95, clip 0.2, 10 epochs, value coefficient 0.5, gradient
+    common PPO choices (GAE lambda 0.95, clip 0.2, 4 epochs, value coefficient 0.5, gradient
     norm 0.5, no entropy bonus).
 
     Args:
