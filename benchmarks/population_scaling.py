@@ -13,13 +13,13 @@ iteration, 4 PPO epochs of minibatches of 128 samples per agent), on the baselin
 * the floors: ``physics_s``, the task's own batched physics stepped T times with random actions for the
   same N * E copies (raw ``mujoco.rollout`` through the simulator for POINT and MAZE; the environment
   itself for the intersection, whose SUMO step is the simulator), and ``fused_update_s``, the same
-  update written directly in torch on stacked weights (``benchmarks/ppo_speed.py``'s reference).
+  update written directly in torch on stacked weights (``benchmarks/ppo_speed.py``'s reference, written
+  for the point-mass tasks' observations: none for the intersection, whose floor is its physics alone).
 
 The goal: time per agent-frame at N = 100 within 1.3x of N = 10. A second table times one gradient step
 of the embedding model (batch 128, the recipes' hidden size) against the number of windows in its
 dataset, which should not change it. Each figure is the best of ``--repeats`` after a warm-up. Prints the
-tables, writes ``benchmarks/results/population_scaling.json`` and the figure
-``benchmarks/results/population_scaling.png``.
+tables, writes ``benchmarks/results/population_scaling.json`` and the figure ``docs/img/population_scaling.png``.
 
 Run: ``python benchmarks/population_scaling.py`` (about 10 minutes on two cores; ``--quick`` for a smoke run).
 """
@@ -27,13 +27,15 @@ Run: ``python benchmarks/population_scaling.py`` (about 10 minutes on two cores;
 from __future__ import annotations
 
 import argparse
+import multiprocessing
 import time
 from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
 import torch
-from _results import RESULTS, write_results
+from _results import RESULTS, ROOT, write_results
 from ppo_speed import ReferencePPO
 from tensordict import TensorDict
 
@@ -44,7 +46,7 @@ from torchrl_htse.modules import TrajectoryVAE, ZConditionedActor
 from torchrl_htse.objectives import TrajectoryEmbeddingLoss
 
 OUTPUT = RESULTS / "population_scaling.json"
-FIGURE = RESULTS / "population_scaling.png"
+FIGURE = ROOT / "docs" / "img" / "population_scaling.png"  # the performance page shows it
 
 
 def best_of(fn: Callable[[], object], repeats: int) -> float:
@@ -56,6 +58,12 @@ def best_of(fn: Callable[[], object], repeats: int) -> float:
         fn()
         best = min(best, time.perf_counter() - start)
     return best
+
+
+def in_fresh_process(fn: Callable[..., dict], *args: object) -> dict:
+    """``fn(*args)`` in a new process: each row starts clean (and the intersection's SUMO, one a process, too)."""
+    with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as pool:
+        return pool.submit(fn, *args).result()
 
 
 def physics_seconds(cfg: HTSEConfig, repeats: int) -> float:
@@ -90,7 +98,9 @@ def physics_seconds(cfg: HTSEConfig, repeats: int) -> float:
 def iteration_row(task: str, num_agents: int, repeats: int) -> dict:
     """One row: a collection batch and an update at ``num_agents``, and their floors."""
     torch.manual_seed(0)
+    torch.set_num_threads(1)  # as in the recipes: one thread beside the physics
     cfg = HTSEConfig.for_task(task, num_agents=num_agents)
+    physics_s = physics_seconds(cfg, repeats)  # first: the intersection allows one SUMO simulation a process
     population = make_population(cfg)
     batches = iter(population.collector)
     state = {}
@@ -104,24 +114,14 @@ def iteration_row(task: str, num_agents: int, repeats: int) -> dict:
     batch.names = None
     threads = cfg.training_threads()
     ppo = population.ppo
-    reference = ReferencePPO(
-        ppo.actor_population,
-        ppo.critic_population,
-        lr=cfg.lr,
-        minibatch_size=cfg.minibatch_size,
-        num_epochs=cfg.ppo_epochs,
-        gamma=cfg.gamma,
-        lmbda=cfg.gae_lambda,
-        generator=torch.Generator().manual_seed(cfg.seed),
-    )
     with torch_threads(threads):
         update_s = best_of(lambda: ppo.update(batch.clone()), repeats)
-        fused_s = best_of(lambda: reference.update(batch.clone()), repeats)
+        fused_s = fused_update_seconds(cfg, ppo, batch, repeats)
     population.collector.shutdown()
     torch.set_num_threads(1)  # TorchRL raises it when a collector stops
-    physics_s = physics_seconds(cfg, repeats)
     frames = num_agents * cfg.envs_per_agent * cfg.steps_per_iteration
     seconds = collect_s + update_s
+    floor = physics_s + (fused_s or 0.0)
     return {
         "task": task,
         "num_agents": num_agents,
@@ -134,8 +134,26 @@ def iteration_row(task: str, num_agents: int, repeats: int) -> dict:
         "seconds_per_agent_frame": seconds / frames,
         "physics_s": physics_s,
         "fused_update_s": fused_s,
-        "floor_seconds_per_agent_frame": (physics_s + fused_s) / frames,
+        "floor_seconds_per_agent_frame": floor / frames,
     }
+
+
+def fused_update_seconds(cfg: HTSEConfig, ppo, batch, repeats: int) -> float | None:
+    """The fused torch reference of the same update (``ppo_speed.ReferencePPO``), where it fits the task: it
+    is written for the point-mass tasks' 6 observation and 2 action entries (None elsewhere)."""
+    if batch["observation"].shape[-1] != 6 or batch["action"].shape[-1] != 2:
+        return None
+    reference = ReferencePPO(
+        ppo.actor_population,
+        ppo.critic_population,
+        lr=cfg.lr,
+        minibatch_size=cfg.minibatch_size,
+        num_epochs=cfg.ppo_epochs,
+        gamma=cfg.gamma,
+        lmbda=cfg.gae_lambda,
+        generator=torch.Generator().manual_seed(cfg.seed),
+    )
+    return best_of(lambda: reference.update(batch.clone()), repeats)
 
 
 def embedding_row(windows: int, hidden: int, repeats: int) -> dict:
@@ -216,7 +234,7 @@ def main(argv: list[str] | None = None) -> dict:
     )
     for task in args.tasks:
         for n in args.agents:
-            row = iteration_row(task, n, args.repeats)
+            row = in_fresh_process(iteration_row, task, n, args.repeats)
             rows.append(row)
             print(
                 f"{task:>12} {n:>4} | {row['seconds_per_iteration']:7.3f} {row['collect_s']:7.3f} "
