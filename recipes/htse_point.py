@@ -81,8 +81,8 @@ def main(cfg: HTSEConfig) -> dict:
                 },
             )
             if cfg.selects_after(iteration) or cfg.recalls_after(iteration):
+                before = report.snapshot(iteration, population.collector)  # the evaluation it selects on
                 with run.timed("selection"):
-                    before = report.snapshot(iteration, population.collector)
                     # the last one of an elitist run (--final-recall) brings kept agents back, mutating none
                     select = controller.recall if cfg.recalls_after(iteration) else controller.select
                     event = select(iteration, before)

@@ -60,8 +60,8 @@ def main(cfg: Config) -> dict:
             train = {f"train/{k}": v.nanmean().item() for k, v in stats.items()}
             run.log(iteration, {**train, "train/lr": population.ppo.lr, **novelty})
             # 3. Pareto selection over all agents seen on (return, novelty); new halves
+            before = report.snapshot(iteration, population.collector)  # every agent evaluated (timed as such)
             with run.timed("selection"):
-                before = report.snapshot(iteration, population.collector)
                 event = selection.select(iteration, before)
                 report.record_selection(event, selection.events, before)
             report.evaluate(iteration, population.collector)

@@ -190,8 +190,10 @@ class PopulationReport:
 
     def snapshot(self, iteration: int, collector) -> Evaluation:
         """The population's trajectories now, just before a selection: kept for the figures, and the evaluation
-        that :meth:`evaluate` logs for this iteration (with these agents) where one is due."""
-        evaluation = evaluate_population(collector, self.task, seed=self.eval_seed)
+        that :meth:`evaluate` logs for this iteration (with these agents) where one is due. Its time counts as
+        ``evaluate`` (the selection's own time is the caller's to count)."""
+        with self.run.timed("evaluate"):
+            evaluation = evaluate_population(collector, self.task, seed=self.eval_seed)
         self.snapshots[iteration] = {
             "positions": evaluation.positions,
             "lengths": evaluation.lengths,
