@@ -209,7 +209,7 @@ def plot(rows: list[dict], path: Path) -> None:
     ax.set_xlabel("agents N (16 environments each)")
     ax.set_ylabel("microseconds per agent-frame")
     ax.set_ylim(bottom=0)
-    ax.set_title("one PPO iteration (collect + update); dashed: physics + fused update")
+    ax.set_title("a PPO iteration, collect + update (dashed: physics + fused update)", fontsize=10)
     ax.legend()
     fig.tight_layout()
     fig.savefig(path, dpi=100)
