@@ -36,7 +36,7 @@ from pathlib import Path
 import numpy as np
 import torch
 from _results import RESULTS, ROOT, write_results
-from ppo_speed import ReferencePPO
+from ppo_speed import reference_like
 from tensordict import TensorDict
 
 from torchrl_htse.data import TrajectoryDataset
@@ -143,16 +143,7 @@ def fused_update_seconds(cfg: HTSEConfig, ppo, batch, repeats: int) -> float | N
     is written for the point-mass tasks' 6 observation and 2 action entries (None elsewhere)."""
     if batch["observation"].shape[-1] != 6 or batch["action"].shape[-1] != 2:
         return None
-    reference = ReferencePPO(
-        ppo.actor_population,
-        ppo.critic_population,
-        lr=cfg.lr,
-        minibatch_size=cfg.minibatch_size,
-        num_epochs=cfg.ppo_epochs,
-        gamma=cfg.gamma,
-        lmbda=cfg.gae_lambda,
-        generator=torch.Generator().manual_seed(cfg.seed),
-    )
+    reference = reference_like(ppo, cfg)
     return best_of(lambda: reference.update(batch.clone()), repeats)
 
 

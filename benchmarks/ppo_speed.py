@@ -176,6 +176,20 @@ class ReferencePPO:
 
 
 # --- the benchmark -------------------------------------------------------------------------------
+def reference_like(ppo, cfg: HTSEConfig) -> ReferencePPO:
+    """The reference of ``ppo``'s update (its weights copied) with ``cfg``'s PPO settings."""
+    return ReferencePPO(
+        ppo.actor_population,
+        ppo.critic_population,
+        lr=cfg.lr,
+        minibatch_size=cfg.minibatch_size,
+        num_epochs=cfg.ppo_epochs,
+        gamma=cfg.gamma,
+        lmbda=cfg.gae_lambda,
+        generator=torch.Generator().manual_seed(cfg.seed),
+    )
+
+
 def best_seconds(fns: dict[str, Callable[[], None]], prepare: Callable[[], object], repeats: int) -> dict:
     """Best time of each ``fn(prepare())`` over ``repeats`` rounds after a warm-up, taking turns in each round."""
     for fn in fns.values():
@@ -201,16 +215,7 @@ def measure(num_agents: int, repeats: int, steps: int | None) -> dict:
     torch.set_num_threads(1)  # the collector resets it when it stops
     batch.names = None
     ppo = population.ppo
-    reference = ReferencePPO(
-        ppo.actor_population,
-        ppo.critic_population,
-        lr=cfg.lr,
-        minibatch_size=cfg.minibatch_size,
-        num_epochs=cfg.ppo_epochs,
-        gamma=cfg.gamma,
-        lmbda=cfg.gae_lambda,
-        generator=torch.Generator().manual_seed(cfg.seed),
-    )
+    reference = reference_like(ppo, cfg)
     best = best_seconds({"ours": ppo.update, "reference": reference.update}, batch.clone, repeats)
     samples = cfg.envs_per_agent * cfg.steps_per_iteration
     minibatch_steps = cfg.ppo_epochs * math.ceil(samples / cfg.minibatch_size)
