@@ -40,3 +40,14 @@ def sumo_is_released():
     if loaded:
         libsumo.close()
     assert not loaded, "the test left SUMO running"
+
+
+@pytest.fixture(scope="session")
+def ray_address():
+    """One local Ray cluster for every test that asks for it (the tests of ``xdist_group("ray")``): its address,
+    for drivers in other processes too."""
+    import ray
+
+    context = ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    yield context.address_info["gcs_address"]
+    ray.shutdown()

@@ -19,7 +19,6 @@ import time
 from pathlib import Path
 
 import pytest
-import ray
 
 from torchrl_htse._cores import usable_cores
 from torchrl_htse.study import RayBackend, RunSpec, Study, run_study
@@ -34,14 +33,6 @@ TINY = [
     "--num-agents", "4", "--envs-per-agent", "2", "--steps-per-iteration", "40", "--iterations", "2",
     "--eval-interval", "1", "--checkpoint-interval", "2",
 ]  # fmt: skip
-
-
-@pytest.fixture(scope="module")
-def ray_address():
-    """A local Ray cluster for the module: its address, for drivers in other processes too."""
-    context = ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
-    yield context.address_info["gcs_address"]
-    ray.shutdown()
 
 
 def run_compare(*args: str) -> subprocess.CompletedProcess:
