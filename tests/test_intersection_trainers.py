@@ -15,7 +15,7 @@ import torch
 from tensordict import TensorDict
 
 from torchrl_htse.envs import INTERSECTION_STYLES, CrossingTraffic, IntersectionEnv, scripted_rollout
-from torchrl_htse.experiment import PopulationReport, RecipeRun, grade_rollout
+from torchrl_htse.experiment import PopulationReport, RecipeRun, grade_rollout, make_population
 from torchrl_htse.htse import HTSEConfig
 from torchrl_htse.tasks import INTERSECTION, INTERSECTION_SETTINGS, get_task, list_tasks
 
@@ -169,3 +169,18 @@ def test_report_draws_the_intersection_figures(tmp_path):
     assert json.loads((run.path / "summary.json").read_text())["final"]["style_rush"] == 2
     kept = torch.load(run.path / "checkpoints" / "agents" / "000010.pt", weights_only=False)
     assert kept["iteration"] == 10 and torch.equal(kept["policy"]["weight"], population.weight)
+
+
+def test_a_populations_shutdown_releases_its_sumo_simulation():
+    """libsumo runs one simulation per process: a population shut down must leave room for the next one."""
+    for num_agents in (2, 3):
+        cfg = HTSEConfig.for_task(
+            "intersection", num_agents=num_agents, envs_per_agent=2, steps_per_iteration=20
+        )
+        population = make_population(cfg)
+        batch = next(iter(population.collector))
+        assert batch.batch_size[:2] == (num_agents, 2)
+        population.collector.shutdown()
+    import libsumo
+
+    assert not libsumo.isLoaded()

@@ -360,6 +360,8 @@ class IntersectionEnv(EnvBase):
         except BaseException:
             self._release()
             raise
+        # open while SUMO runs, as TorchRL's batched envs are: a collector's shutdown then closes it
+        self.is_closed = False
 
     def _release(self) -> None:
         if self._session is not None:
