@@ -70,6 +70,7 @@ def main(cfg: HTSEConfig) -> dict:
         # 4. train every agent for return; every M iterations select K by DPP and mutate the rest
         for iteration, batch in run.iterations(population.collector, first):
             population.ppo.set_lr(cfg.learning_rate(iteration))  # constant, or annealed (--anneal-lr)
+            controller.set_iteration(iteration)  # the hold on kept agents fades with it (--hold-coef)
             with run.timed("update", threads=cfg.training_threads()):  # gradient steps split across cores
                 stats = population.ppo.update(batch)
             population.collector.update_policy_weights_()
@@ -87,7 +88,9 @@ def main(cfg: HTSEConfig) -> dict:
                     select = controller.recall if cfg.recalls_after(iteration) else controller.select
                     event = select(iteration, before)
                     report.record_selection(event, controller.events, before)
-            report.evaluate(iteration, population.collector)
+            evaluation = report.evaluate(iteration, population.collector)
+            if evaluation is not None:  # --hold-success: agents at the goal are held to that episode
+                controller.observe(iteration, evaluation)
             run.checkpoint(iteration, population=population, controller=controller, report=report)
 
         summary = report.finish(population.collector, selections=len(controller.events))

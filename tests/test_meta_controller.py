@@ -10,12 +10,12 @@ from torchrl_htse.envs import PointEnv
 from torchrl_htse.experiment import make_critics
 from torchrl_htse.htse import MetaController, evaluation_states, trajectory_embedding
 from torchrl_htse.modules import TrajectoryVAE, ZConditionedActor, make_population_actor
-from torchrl_htse.population import PopulationPPO
+from torchrl_htse.population import PopulationPPO, TrajectoryHold
 
 N, E = 4, 2
 
 
-def build(num_keep=2, theta=0.5, interval=3, seed=0, elitist=False):
+def build(num_keep=2, theta=0.5, interval=3, seed=0, elitist=False, hold_coef=0.0, hold_success=False):
     torch.manual_seed(seed)
     z_actor = ZConditionedActor(6, 2, num_cells=(32,), return_log_prob=True)
     vae = TrajectoryVAE.from_dims(6, hidden_size=8)
@@ -25,6 +25,8 @@ def build(num_keep=2, theta=0.5, interval=3, seed=0, elitist=False):
     collector = PopulationCollector(
         PointEnv((N, E), seed=0), actor, frames_per_batch=N * E * 20, eval_env=PointEnv((N, 1), seed=1)
     )
+    hold = TrajectoryHold(actor, coef=hold_coef, duration=interval) if hold_coef > 0 else None
+    ppo.regularizer = hold
     controller = MetaController(
         z_actor,
         vae,
@@ -37,6 +39,8 @@ def build(num_keep=2, theta=0.5, interval=3, seed=0, elitist=False):
         route_class=PointEnv.route_class,
         generator=torch.Generator().manual_seed(seed),
         elitist=elitist,
+        hold=hold,
+        hold_success=hold_success,
     )
     return controller
 
@@ -288,3 +292,69 @@ def test_plain_selection_keeps_no_earlier_agents():
     assert controller.kept == [] and event.restored == {} and event.elite_returns == []
     assert len(event.kept) == 2 and len(event.mutated) == N - 2
     controller.collector.shutdown()
+
+
+def test_a_selection_holds_the_kept_agents_to_their_episodes_and_releases_the_mutated():
+    controller = build(num_keep=2, hold_coef=1.0)
+    controller.initialize()
+    rollout, _ = controller.evaluate()
+    event = controller.select_and_mutate(iteration=3, rollout=rollout)
+    hold = controller.hold
+    assert (hold.since >= 0).nonzero().flatten().tolist() == event.kept
+    assert all(hold.since[i] == 3 for i in event.kept) and all(hold.since[i] == -1 for i in event.mutated)
+    for i in event.kept:
+        valid = rollout[i, 0]["collector", "mask"]
+        torch.testing.assert_close(hold.anchor_of(i)["episode"]["action"], rollout[i, 0]["action"][valid])
+    controller.set_iteration(4)
+    assert hold.iteration == 4 and (hold.weights()[event.kept] > 0).all()
+    # the next selection releases those it mutates
+    second = controller.select_and_mutate(iteration=6)
+    assert all(hold.since[i] == -1 for i in second.mutated)
+    assert all(hold.since[i] == 6 for i in second.kept)
+    controller.collector.shutdown()
+
+
+def test_observe_holds_agents_at_the_goal_but_not_on_a_selections_own_evaluation():
+    from types import SimpleNamespace
+
+    controller = build(num_keep=2, hold_coef=1.0, hold_success=True)
+    controller.initialize()
+    rollout, _ = controller.evaluate()
+    reached = torch.tensor([False, True, False, True])
+    controller.observe(5, SimpleNamespace(rollout=rollout, reached_goal=reached))
+    assert controller.hold.since.tolist() == [-1, 5, -1, 5]
+    event = controller.select_and_mutate(iteration=6, rollout=rollout)
+    anchored = controller.hold.since.clone()
+    controller.observe(6, SimpleNamespace(rollout=rollout, reached_goal=torch.ones(N, dtype=torch.bool)))
+    assert controller.hold.since.tolist() == anchored.tolist()  # the agents changed since that evaluation
+    assert all(anchored[i] == -1 for i in event.mutated)
+    without = build(num_keep=2, hold_coef=1.0, hold_success=False)
+    without.initialize()
+    without.observe(5, SimpleNamespace(rollout=rollout, reached_goal=reached))
+    assert without.hold.since.tolist() == [-1] * N
+    controller.collector.shutdown()
+    without.collector.shutdown()
+
+
+def test_a_returning_elite_comes_back_with_its_own_anchor_and_the_hold_survives_a_checkpoint():
+    controller = build(num_keep=2, theta=0.9, elitist=True, hold_coef=1.0)
+    controller.initialize()
+    first = controller.select_and_mutate(iteration=3)
+    anchors = {i: controller.hold.anchor_of(i)["episode"] for i in first.kept}
+    population = controller.collector.population
+    for i in range(N):
+        population.set_agent(i, population.get_agent(i).apply(lambda p: p + 0.5 * torch.randn_like(p)))
+    controller.collector.update_policy_weights_()
+    rollout, _ = controller.evaluate()
+    rollout["next", "reward"] = rollout["next", "reward"] - 100.0
+    second = controller.select_and_mutate(iteration=6, rollout=rollout)
+    assert len(second.restored) == 2
+    for slot, (_, origin) in second.restored.items():
+        torch.testing.assert_close(controller.hold.anchor_of(slot)["episode"], anchors[origin])
+        assert controller.hold.since[slot] == 6  # held afresh from its return
+    other = build(seed=1, elitist=True, hold_coef=1.0)
+    other.load_state_dict(controller.state_dict())
+    assert other.hold.since.tolist() == controller.hold.since.tolist()
+    torch.testing.assert_close(other.hold.actions, controller.hold.actions)
+    controller.collector.shutdown()
+    other.collector.shutdown()

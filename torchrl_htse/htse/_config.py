@@ -6,6 +6,7 @@ from dataclasses import dataclass
 from typing import ClassVar
 
 from torchrl_htse.experiment import PopulationConfig, require_positive, require_positive_ints
+from torchrl_htse.modules._validation import check_non_negative
 
 
 @dataclass
@@ -57,6 +58,15 @@ class HTSEConfig(PopulationConfig):
     population once more, and those the DPP picks come back in place of current agents it did not pick;
     nothing is mutated (``MetaController.recall``). The summary and zoo are of that population; the
     trained population's numbers are the last ``eval/`` row, the recalled one's its ``post/`` columns"""
+    hold_coef: float = 0.0
+    """weight of the hold on kept agents: behaviour cloning (Eq. 3) toward each kept agent's own actions on the
+    episode it was selected on, fading to 0 over ``hold_iterations``; PPO otherwise moves an agent off a route
+    within a few updates (benchmarks/results/diagnosis_maze). 0: no hold, as in the paper"""
+    hold_iterations: int | None = None
+    """iterations over which the hold's weight fades from ``hold_coef`` to 0 (None: M, one selection interval)"""
+    hold_success: bool = True
+    """with a hold: every evaluation between selections also anchors each agent at the task's goal to that
+    episode (renewing the hold while it keeps succeeding); tasks without a success test ignore it"""
     exploration_scale: float | None = 1.0
     """initial action-noise scale (pre-tanh) of every new agent: behaviour cloning fits the mean only;
     1.0 is the data policy's initial scale; None keeps the cloned head's"""
@@ -86,6 +96,11 @@ class HTSEConfig(PopulationConfig):
         if not 0 <= self.theta < 1:
             raise ValueError(f"theta must be in [0, 1), got {self.theta!r}")
         require_positive(self, "alpha", "temperature", "embedding_lr")
+        check_non_negative("hold_coef", self.hold_coef)
+        if self.hold_iterations is not None:
+            require_positive_ints(self, "hold_iterations")
+        if not isinstance(self.hold_success, bool):
+            raise ValueError(f"hold_success must be a bool, got {self.hold_success!r}")
         if self.final_recall and not self.elitist:
             raise ValueError(
                 "final_recall needs elitist = True (it recalls the agents the last selection kept), got elitist = False"

@@ -15,7 +15,7 @@ from torchrl_htse.collectors import PopulationCollector
 from torchrl_htse.dpp import select
 from torchrl_htse.modules import TrajectoryVAE, ZConditionedActor
 from torchrl_htse.modules._validation import check_positive_int
-from torchrl_htse.population import PopulationPPO, rollout_returns
+from torchrl_htse.population import PopulationPPO, TrajectoryHold, rollout_returns
 
 
 def evaluation_states(
@@ -171,6 +171,8 @@ class KeptAgent:
     embedding: torch.Tensor
     iteration: int
     slot: int
+    #: its anchored episode (:meth:`TrajectoryHold.anchor_of`), where the controller holds kept agents
+    anchor: dict[str, Any] | None = None
 
 
 class MetaController:
@@ -194,6 +196,12 @@ class MetaController:
     in a slot that would otherwise be mutated: its own where free, so it is evaluated from the start it
     was measured on (:func:`restoration_slots`). Off by default (the paper selects among the current agents).
 
+    With a ``hold`` (:class:`~torchrl_htse.population.TrajectoryHold`, the PPO learner's regularizer), every
+    selection anchors each kept agent to the episode it was selected on (a returning one to its own from when
+    it was kept) and releases the mutated ones, so that PPO keeps the kept agents near what they were kept
+    for while the hold lasts; with ``hold_success``, :meth:`observe` also anchors every agent that reaches the
+    task's goal at an evaluation between selections. Off by default (not in the paper).
+
     Args:
         z_actor: the trained z-aligned policy pi_psi(s, z).
         vae: the trained trajectory VAE (its encoder mean embeds trajectories).
@@ -213,6 +221,8 @@ class MetaController:
         exploration_scale: initial action-noise scale of every (re)initialised agent, see
             :meth:`ZConditionedActor.clone_with_fixed_z`; ``None`` keeps the cloned head's scale.
         elitist: the agents kept by the previous selection compete again, as they were then (see above).
+        hold: holds kept agents near their selected episodes (see above); ``None``: no hold.
+        hold_success: with a ``hold``, :meth:`observe` anchors agents at the goal too.
     """
 
     def __init__(
@@ -232,6 +242,8 @@ class MetaController:
         generator: torch.Generator | None = None,
         exploration_scale: float | None = None,
         elitist: bool = False,
+        hold: TrajectoryHold | None = None,
+        hold_success: bool = False,
     ) -> None:
         n = collector.num_agents
         if ppo.num_agents != n:
@@ -244,6 +256,12 @@ class MetaController:
             raise ValueError(f"theta must be in [0, 1), got {theta!r}")
         if not isinstance(elitist, bool):
             raise ValueError(f"elitist must be a bool, got {elitist!r}")
+        if hold is not None and not isinstance(hold, TrajectoryHold):
+            raise ValueError(f"hold must be a TrajectoryHold or None, got {type(hold).__name__}")
+        if hold is not None and hold.num_agents != n:
+            raise ValueError(f"hold: holds {hold.num_agents} agents, the collector {n}; they must match")
+        if not isinstance(hold_success, bool):
+            raise ValueError(f"hold_success must be a bool, got {hold_success!r}")
         if elitist and ppo.critic_population is None:
             raise ValueError("elitist: needs one critic per agent (a kept agent comes back with its critic)")
         self.z_actor = z_actor
@@ -261,6 +279,8 @@ class MetaController:
         self.generator = generator if generator is not None else torch.Generator().manual_seed(0)
         self.exploration_scale = exploration_scale
         self.elitist = elitist
+        self.hold = hold
+        self.hold_success = hold_success
         self.z = torch.zeros(n, z_actor.z_dim)
         self.events: list[SelectionEvent] = []
         self.kept: list[KeptAgent] = []  #: the agents the last selection kept (elitist selection only)
@@ -340,6 +360,8 @@ class MetaController:
         new_z = self.sample_z(len(mutated))
         for agent, z in zip(mutated, new_z):
             self.assign(agent, z)
+        if self.hold is not None:
+            self._anchor_selected(iteration, rollout, kept, restored, mutated)
         if self.elitist:
             current = {i: (float(returns[i]), embedding[i], iteration, i) for i in kept}
             current.update({s: (e.ret, e.embedding, e.iteration, e.slot) for s, e in restored.items()})
@@ -382,6 +404,42 @@ class MetaController:
             )
         return self.select_and_mutate(iteration, evaluation.rollout, evaluation.route_classes, mutate=False)
 
+    def _anchor_selected(
+        self,
+        iteration: int,
+        rollout: TensorDictBase,
+        kept: list[int],
+        restored: dict[int, KeptAgent],
+        mutated: list[int],
+    ) -> None:
+        """The hold after a selection: kept agents on the episodes they were selected on, returning ones on
+        their own anchors, mutated ones released."""
+        episodes = rollout[:, 0] if rollout.batch_dims == 3 else rollout
+        for agent in range(self.num_agents):
+            if agent in restored:
+                self.hold.set_anchor(agent, restored[agent].anchor, iteration=iteration)
+            elif agent in kept:
+                self.hold.anchor(agent, episodes[agent], iteration=iteration)
+            elif agent in mutated:
+                self.hold.release(agent)
+
+    def observe(self, iteration: int, evaluation: Any) -> None:
+        """After an evaluation (an :class:`~torchrl_htse.experiment.Evaluation`): with a hold and
+        ``hold_success``, anchor every agent at the task's goal to that episode. The evaluation a selection of
+        this iteration was made on is skipped (the selection anchored what it kept; the others changed)."""
+        if self.hold is None or not self.hold_success or evaluation.reached_goal is None:
+            return
+        if self.events and self.events[-1].iteration == iteration:
+            return
+        episodes = evaluation.rollout[:, 0]
+        for agent in evaluation.reached_goal.nonzero().flatten().tolist():
+            self.hold.anchor(agent, episodes[agent], iteration=iteration)
+
+    def set_iteration(self, iteration: int) -> None:
+        """The training iteration about to be trained (the hold fades with it); call it before each update."""
+        if self.hold is not None:
+            self.hold.set_iteration(iteration)
+
     def restore(self, slot: int, agent: KeptAgent) -> None:
         """Put an earlier kept agent into ``slot``: its actor, critic and code, with fresh optimiser state."""
         self.z[slot] = agent.z
@@ -399,6 +457,7 @@ class MetaController:
             embedding=embedding.detach().clone(),
             iteration=iteration,
             slot=origin,
+            anchor=None if self.hold is None else self.hold.anchor_of(slot),
         )
 
     def select(self, iteration: int, evaluation: Any) -> SelectionEvent:
@@ -419,6 +478,7 @@ class MetaController:
             "generator": self.generator.get_state(),
             "events": [e.to_dict() for e in self.events],
             "kept": [dict(vars(k)) for k in self.kept],
+            **({} if self.hold is None else {"hold": self.hold.state_dict()}),
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
@@ -427,3 +487,5 @@ class MetaController:
         self.generator.set_state(state["generator"])
         self.events = [SelectionEvent.from_dict(e) for e in state["events"]]
         self.kept = [KeptAgent(**k) for k in state.get("kept", [])]
+        if self.hold is not None and "hold" in state:
+            self.hold.load_state_dict(state["hold"])

@@ -9,7 +9,7 @@ from torchrl_htse.data import NoveltySearchPolicy, TrajectoryDataset
 from torchrl_htse.experiment import Population, RecipeRun, rng_state, set_rng_state
 from torchrl_htse.modules import TrajectoryVAE, ZConditionedActor
 from torchrl_htse.objectives import TrajectoryEmbeddingLoss
-from torchrl_htse.population import NonFiniteError
+from torchrl_htse.population import NonFiniteError, TrajectoryHold
 
 from ._config import HTSEConfig
 from ._meta_controller import MetaController
@@ -130,8 +130,15 @@ def make_meta_controller(
     Selections evaluate on seed ``cfg.seed + 1`` (the population's evaluation seed) for the task's ``max_steps``,
     and new codes are drawn
     from a generator seeded ``cfg.seed + 4``; ``cfg.exploration_scale`` is the initial action noise of every
-    new agent (:meth:`~torchrl_htse.modules.ZConditionedActor.clone_with_fixed_z`).
+    new agent (:meth:`~torchrl_htse.modules.ZConditionedActor.clone_with_fixed_z`). With ``cfg.hold_coef > 0``
+    the controller holds kept agents (a :class:`~torchrl_htse.population.TrajectoryHold`, set as the PPO
+    learner's regularizer).
     """
+    hold = None
+    if cfg.hold_coef > 0:
+        duration = cfg.selection_interval if cfg.hold_iterations is None else cfg.hold_iterations
+        hold = TrajectoryHold(population.ppo.actor, coef=cfg.hold_coef, duration=duration)
+        population.ppo.regularizer = hold
     return MetaController(
         z_actor,
         vae,
@@ -146,4 +153,6 @@ def make_meta_controller(
         generator=torch.Generator().manual_seed(cfg.seed + 4),
         exploration_scale=cfg.exploration_scale,
         elitist=cfg.elitist,
+        hold=hold,
+        hold_success=cfg.hold_success,
     )

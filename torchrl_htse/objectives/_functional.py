@@ -158,15 +158,21 @@ def trajectory_contrastive_loss(
     return per_anchor.mean()
 
 
-def behavior_cloning_loss(predicted_action: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+def behavior_cloning_loss(
+    predicted_action: torch.Tensor, action: torch.Tensor, *, weight: torch.Tensor | None = None
+) -> torch.Tensor:
     """Behaviour-cloning loss of the z-aligned policy, Eq. (3): ``1/2 (pi_psi(s, z) - a)^2``.
 
-    Summed over the action dimensions, averaged over all ``(s, a)`` pairs.
+    Summed over the action dimensions, averaged over all ``(s, a)`` pairs; with ``weight``, the weighted sum
+    over the pairs instead (e.g. :class:`~torchrl_htse.population.TrajectoryHold`'s per-agent weights).
 
     Args:
         predicted_action: ``pi_psi(s, z)``, ``[..., A]`` (the actor's deterministic action in
             :class:`~torchrl_htse.objectives.TrajectoryEmbeddingLoss`).
         action: the dataset actions, same shape.
+
+    Keyword Args:
+        weight: ``[...]``, one weight per pair.
 
     Returns:
         A scalar.
@@ -176,6 +182,8 @@ def behavior_cloning_loss(predicted_action: torch.Tensor, action: torch.Tensor) 
         >>> from torchrl_htse.objectives import behavior_cloning_loss
         >>> behavior_cloning_loss(torch.tensor([[1.0, 0.0]]), torch.tensor([[0.0, 0.0]]))
         tensor(0.5000)
+        >>> behavior_cloning_loss(torch.ones(2, 1), torch.zeros(2, 1), weight=torch.tensor([1.0, 3.0]))
+        tensor(2.)
     """
     _check_tensor("predicted_action", predicted_action)
     _check_tensor("action", action)
@@ -183,7 +191,13 @@ def behavior_cloning_loss(predicted_action: torch.Tensor, action: torch.Tensor) 
         raise ValueError(
             f"action must have the shape of predicted_action {tuple(predicted_action.shape)}, got {tuple(action.shape)}"
         )
-    return 0.5 * (predicted_action - action).pow(2).sum(-1).mean()
+    per_pair = 0.5 * (predicted_action - action).pow(2).sum(-1)
+    if weight is None:
+        return per_pair.mean()
+    if not isinstance(weight, torch.Tensor) or weight.shape != per_pair.shape:
+        shape = tuple(weight.shape) if isinstance(weight, torch.Tensor) else type(weight).__name__
+        raise ValueError(f"weight must have shape {tuple(per_pair.shape)} (one per pair), got {shape}")
+    return (weight * per_pair).sum()
 
 
 def kl_to_standard_normal(loc: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:

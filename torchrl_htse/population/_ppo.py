@@ -73,6 +73,9 @@ _STAT_KEYS = frozenset(
 #: A population-level loss term: minibatch ``[N, B]`` -> a scalar, or a tensordict of scalar ``loss_*`` entries.
 ExtraLoss = Callable[[TensorDictBase], "torch.Tensor | TensorDictBase"]
 
+#: A term of the parameters alone: ``() ->`` a scalar, or a tensordict of scalar ``loss_*`` entries.
+Regularizer = Callable[[], "torch.Tensor | TensorDictBase"]
+
 #: A minibatch's per-agent losses ``[N]`` and extra-loss terms, from its sample indices.
 _MinibatchLosses = Callable[[torch.Tensor], tuple[dict[str, torch.Tensor], dict[str, torch.Tensor]]]
 
@@ -128,6 +131,11 @@ class PopulationPPO(nn.Module):
             (the ``loss_*`` ones and diagnostics such as DvD's ``log_det``) is reported in the
             statistics under its name (``loss_extra`` for a plain tensor), the same value for every
             agent.
+        regularizer: a term of the parameters alone, ``() -> scalar tensor or tensordict`` like
+            ``extra_loss``'s output, evaluated at every gradient step and added to the loss (e.g.
+            :class:`~torchrl_htse.population.TrajectoryHold`). Unlike ``extra_loss`` it reads no
+            minibatch, so the fused losses stay on; its entries are reported the same way. Also settable
+            afterwards as :attr:`regularizer`.
 
     Raises:
         ValueError: if actor and critic hold different population sizes, a trainable parameter is
@@ -182,6 +190,7 @@ class PopulationPPO(nn.Module):
         generator: torch.Generator | None = None,
         loss_kwargs: dict[str, Any] | None = None,
         extra_loss: ExtraLoss | None = None,
+        regularizer: Regularizer | None = None,
     ) -> None:
         super().__init__()
         self.actor_population = find_population_module(actor, name="actor")
@@ -196,8 +205,9 @@ class PopulationPPO(nn.Module):
             critic_agents = self.critic_population.num_agents
         if critic_agents != n:
             raise ValueError(f"critic: holds {critic_agents} agents, the actor holds {n}; they must match.")
-        if extra_loss is not None and not callable(extra_loss):
-            raise ValueError(f"extra_loss: expected a callable or None, got {type(extra_loss).__name__}.")
+        for name, term in (("extra_loss", extra_loss), ("regularizer", regularizer)):
+            if term is not None and not callable(term):
+                raise ValueError(f"{name}: expected a callable or None, got {type(term).__name__}.")
         _positive_int(minibatch_size, "minibatch_size")
         _positive_int(num_epochs, "num_epochs")
         if not 0 <= gamma <= 1:
@@ -236,6 +246,8 @@ class PopulationPPO(nn.Module):
         )
         self.advantage_module = GAE(gamma=gamma, lmbda=lmbda, value_network=critic, average_gae=False)
         self.extra_loss = extra_loss
+        #: ``() -> loss`` added at every gradient step (see the ``regularizer`` argument); None: none.
+        self.regularizer = regularizer
         params = list(self.loss_module.parameters())
         #: Optimiser of the shared critics (one Adam state per group); None with per-agent critics.
         self.critic_optimizer: PopulationAdam | None = None
@@ -363,7 +375,11 @@ class PopulationPPO(nn.Module):
             minibatch = train[:, idx]
             out = self.loss_module(minibatch)
             per_agent = {k: v.reshape(n, -1).mean(-1) for k, v in out.items() if k.startswith("loss_")}
-            extra = self._extra_terms(minibatch) if self.extra_loss is not None else {}
+            extra = (
+                self._loss_terms(self.extra_loss(minibatch), "extra_loss")
+                if self.extra_loss is not None
+                else {}
+            )
             return per_agent, extra
 
         return losses
@@ -381,6 +397,8 @@ class PopulationPPO(nn.Module):
             perm = torch.randperm(num_samples, generator=self.generator)
             for idx in perm.split(mb):
                 per_agent, extra = losses(idx)
+                if self.regularizer is not None:
+                    extra = {**extra, **self._loss_terms(self.regularizer(), "regularizer")}
                 loss = sum(per_agent.values()).sum()
                 if extra:
                     loss = loss + sum(v for k, v in extra.items() if k.startswith("loss_"))
@@ -435,9 +453,9 @@ class PopulationPPO(nn.Module):
                 agents,
             )
 
-    def _extra_terms(self, minibatch: TensorDictBase) -> dict[str, torch.Tensor]:
-        """The extra loss's scalar entries: ``loss_*`` ones are trained on, the others only reported."""
-        out = self.extra_loss(minibatch)
+    def _loss_terms(self, out: Any, name: str) -> dict[str, torch.Tensor]:
+        """The scalar entries of an extra loss's or the regularizer's output ``out``: ``loss_*`` ones are trained
+        on, the others only reported."""
         if isinstance(out, TensorDictBase):
             terms = {
                 k: v
@@ -446,18 +464,18 @@ class PopulationPPO(nn.Module):
                 and (k.startswith("loss_") or (isinstance(v, torch.Tensor) and v.numel() == 1))
             }
         elif isinstance(out, torch.Tensor):
-            terms = {"loss_extra": out}
+            terms = {"loss_extra" if name == "extra_loss" else f"loss_{name}": out}
         else:
             raise ValueError(
-                f"extra_loss: expected it to return a tensor or a TensorDict, got {type(out).__name__}."
+                f"{name}: expected it to return a tensor or a TensorDict, got {type(out).__name__}."
             )
         for k, v in terms.items():
             if v.numel() != 1:
-                raise ValueError(f"extra_loss: entry {k!r} has shape {list(v.shape)}, expected a scalar.")
+                raise ValueError(f"{name}: entry {k!r} has shape {list(v.shape)}, expected a scalar.")
             if k in _STAT_KEYS:
-                raise ValueError(f"extra_loss: its entry {k!r} has the name of a PPO statistic; rename it.")
+                raise ValueError(f"{name}: its entry {k!r} has the name of a PPO statistic; rename it.")
         if not any(k.startswith("loss_") for k in terms):
-            raise ValueError("extra_loss: returned a TensorDict without 'loss_*' entries.")
+            raise ValueError(f"{name}: returned a TensorDict without 'loss_*' entries.")
         return {k: v.reshape(()) for k, v in terms.items()}
 
     @torch.no_grad()
