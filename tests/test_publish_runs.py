@@ -11,10 +11,11 @@ from pathlib import Path
 
 import matplotlib.pyplot as plt
 import numpy as np
+import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
-from publish_runs import publish, published, strip  # noqa: E402
+from publish_runs import markdown_pages, publish, published, published_selections, strip  # noqa: E402
 
 #: what every method's run directory keeps (the figure aside)
 KEPT = {"config.json", "summary.json", "eval.csv", "timeline.csv", "selections.json", "selections.csv"}
@@ -257,3 +258,30 @@ def test_a_stripped_comparison_gives_the_same_tables_and_figures(tmp_path, monke
     flows = [selection_flow.selection_flow(selection_flow.load_events(root / htse), -70.0) for root in (source, stripped)]  # fmt: skip
     assert flows[0] == flows[1] and flows[0]["selections"] == 2 and flows[0]["successful_kept"] == 3
     assert route_retention.run_row(source / htse) == route_retention.run_row(stripped / htse)
+
+
+def test_the_published_results_hold_only_what_publish_keeps():
+    """Every run directory committed under ``benchmarks/results`` is stripped: ``publish_runs.py --strip``
+    would change nothing."""
+    listed = subprocess.run(
+        ["git", "ls-files", "benchmarks/results"], cwd=ROOT, capture_output=True, text=True, check=False
+    )
+    if listed.returncode != 0 or not listed.stdout:
+        pytest.skip("not a git checkout")
+    tracked = [ROOT / name for name in listed.stdout.splitlines() if (ROOT / name).is_file()]
+    runs = {path.parent for path in tracked if path.name == "config.json" and "checkpoints" not in path.parts}
+    pages = markdown_pages()
+    extra = []
+    for path in tracked:
+        run = next((parent for parent in path.parents if parent in runs), None)
+        if run is None:
+            continue
+        relative = path.relative_to(run)
+        if not published(run, relative, pages=pages):
+            extra.append(str(path.relative_to(ROOT)))
+        elif relative == Path("selections.json"):
+            text = path.read_text()
+            assert published_selections(text, run) == text, (
+                f"{path.relative_to(ROOT)}: run publish_runs.py --strip"
+            )
+    assert not extra, f"not published (python benchmarks/publish_runs.py --strip FOLDER): {extra[:10]}"
