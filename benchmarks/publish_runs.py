@@ -35,7 +35,7 @@ folder, and ``SOURCE`` itself, also as the recipes wrote it relative to the chec
 is another git worktree) become their new place relative to the repository, the interpreter's absolute path
 becomes ``python`` and its installation ``<python>``, so the records name where they now live.
 
-    python benchmarks/publish_runs.py /tmp/point_runs benchmarks/results/htse_point_threads
+    python benchmarks/publish_runs.py out/point_runs benchmarks/results/htse_point_threads
     python benchmarks/publish_runs.py --strip benchmarks/results/compare_maze   # published runs, in place
 """
 
