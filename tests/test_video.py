@@ -9,11 +9,11 @@ import pytest
 import torch
 
 from torchrl_htse.experiment import grade_rollout
+from torchrl_htse.show import episode_video
 from torchrl_htse.tasks import POINT
 from torchrl_htse.video import (
     RenderUnavailable,
     count_frames,
-    episode_video,
     frame_steps,
     tile_frames,
     trajectory_frames,

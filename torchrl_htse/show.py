@@ -38,11 +38,12 @@ if "MUJOCO_GL" not in os.environ and not os.environ.get("DISPLAY"):
 
 import argparse
 import csv
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 
 from torchrl_htse.experiment import TIMELINE, Evaluation, read_timeline, timeline_summary
@@ -51,12 +52,13 @@ from torchrl_htse.experiment._timeline import format_changes
 from torchrl_htse.objectives import trajectory_distance
 from torchrl_htse.plotting import plot_best_trajectories, plot_reward_curves, plot_timeline, save_figure
 from torchrl_htse.tasks import Task
-from torchrl_htse.video import episode_video, write_video
+from torchrl_htse.video import RenderUnavailable, frame_steps, tile_frames, trajectory_frames, write_video
 from torchrl_htse.zoo import Zoo, export_run, load_population
 
 __all__ = [
     "Shown",
     "agent_table",
+    "episode_video",
     "format_table",
     "load_curves",
     "retention_line",
@@ -64,6 +66,44 @@ __all__ = [
     "show_compare",
     "show_timeline",
 ]
+
+
+def episode_video(
+    task: Task,
+    evaluation: Evaluation,
+    agents: Sequence[int],
+    *,
+    max_frames: int = 120,
+    size: int = 200,
+    labels: Callable[[int], str] | None = None,
+) -> tuple[np.ndarray, str]:
+    """The evaluation episodes of ``agents`` side by side, ``[F, H, W, 3]``, and how they were drawn.
+
+    The task's own :attr:`~torchrl_htse.tasks.Task.render` is used where it has one and it works here;
+    otherwise the behaviour trajectories are animated with matplotlib, and the returned note says why.
+    """
+    agents = [int(a) for a in agents]
+    if not agents:
+        raise ValueError("agents must name at least one agent")
+    n = evaluation.returns.shape[0]
+    bad = [a for a in agents if not 0 <= a < n]
+    if bad:
+        raise ValueError(f"agents must be in [0, {n}), got {bad}")
+    index = torch.tensor(agents)
+    lengths = evaluation.lengths[index]
+    steps = frame_steps(int(lengths.max()), max_frames)
+    note = "animation of the behaviour trajectories (the task has no renderer)"
+    frames = None
+    if task.render is not None:
+        try:
+            frames = task.render(evaluation.rollout[index, 0], steps, size)
+            note = "rendered by the task"
+        except RenderUnavailable as error:
+            note = f"animation of the behaviour trajectories: {error}"
+    if frames is None:
+        frames = trajectory_frames(task.draw, evaluation.positions[index], lengths, steps, size=size)
+    names = [labels(a) if labels else f"agent {a}" for a in agents]
+    return tile_frames(frames, names), note
 
 
 @dataclass

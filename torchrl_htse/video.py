@@ -6,7 +6,8 @@ offscreen (:func:`mujoco_navigation_frames`; ``MUJOCO_GL`` picks the GL backend 
 imported: ``egl`` renders without a screen, and ``python -m torchrl_htse.show`` sets it where there is none);
 the intersection animates the ego and the crossing cars (:func:`~torchrl_htse.envs.intersection_frames`). Any
 other task, or a MuJoCo task on a machine without GL, gets :func:`trajectory_frames`: a matplotlib animation of
-the behaviour trajectories over the task's layout. :func:`episode_video` picks the way and says which it took.
+the behaviour trajectories over the task's layout. :func:`torchrl_htse.show.episode_video` picks the way and says
+which it took.
 
 Files are written with `imageio <https://imageio.readthedocs.io>`_: it is already installed with gymnasium's
 MuJoCo extras, writes GIFs through Pillow (a dependency of matplotlib, so nothing more to install) and MP4
@@ -26,7 +27,7 @@ Examples:
 from __future__ import annotations
 
 import os
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -35,13 +36,10 @@ import torch
 
 if TYPE_CHECKING:
     from torchrl_htse.envs._layout import NavigationLayout
-    from torchrl_htse.experiment import Evaluation
-    from torchrl_htse.tasks import Task
 
 __all__ = [
     "RenderUnavailable",
     "count_frames",
-    "episode_video",
     "frame_steps",
     "mujoco_navigation_frames",
     "tile_frames",
@@ -270,41 +268,3 @@ def trajectory_frames(
             canvas.draw()
             frames[i, f] = np.asarray(canvas.buffer_rgba())[:size, :size, :3]
     return frames
-
-
-def episode_video(
-    task: Task,
-    evaluation: Evaluation,
-    agents: Sequence[int],
-    *,
-    max_frames: int = 120,
-    size: int = 200,
-    labels: Callable[[int], str] | None = None,
-) -> tuple[np.ndarray, str]:
-    """The evaluation episodes of ``agents`` side by side, ``[F, H, W, 3]``, and how they were drawn.
-
-    The task's own :attr:`~torchrl_htse.tasks.Task.render` is used where it has one and it works here;
-    otherwise the behaviour trajectories are animated with matplotlib, and the returned note says why.
-    """
-    agents = [int(a) for a in agents]
-    if not agents:
-        raise ValueError("agents must name at least one agent")
-    n = evaluation.returns.shape[0]
-    bad = [a for a in agents if not 0 <= a < n]
-    if bad:
-        raise ValueError(f"agents must be in [0, {n}), got {bad}")
-    index = torch.tensor(agents)
-    lengths = evaluation.lengths[index]
-    steps = frame_steps(int(lengths.max()), max_frames)
-    note = "animation of the behaviour trajectories (the task has no renderer)"
-    frames = None
-    if task.render is not None:
-        try:
-            frames = task.render(evaluation.rollout[index, 0], steps, size)
-            note = "rendered by the task"
-        except RenderUnavailable as error:
-            note = f"animation of the behaviour trajectories: {error}"
-    if frames is None:
-        frames = trajectory_frames(task.draw, evaluation.positions[index], lengths, steps, size=size)
-    names = [labels(a) if labels else f"agent {a}" for a in agents]
-    return tile_frames(frames, names), note

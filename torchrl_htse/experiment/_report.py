@@ -34,6 +34,7 @@ from ._timeline import (
     timeline_rows,
     timeline_summary,
 )
+from ._zoo import export_population
 
 #: The folder under ``checkpoints/`` where :meth:`PopulationReport.evaluate` keeps the agents it evaluated.
 AGENTS_DIR = "agents"
@@ -302,8 +303,6 @@ class PopulationReport:
             embed: ``embed(evaluation) -> [N, e]``, the behaviour embedding recorded per agent (HTSE's selection
                 embedding); without it the zoo records none.
         """
-        from torchrl_htse.zoo import export_population  # the zoo builds on this package
-
         final = self.final or evaluate_population(population.collector, self.task, seed=self.eval_seed)
         return export_population(
             population,

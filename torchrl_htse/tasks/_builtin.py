@@ -32,7 +32,8 @@ from torchrl_htse.metrics import worst_return
 from torchrl_htse.plotting import draw_layout, save_figure
 from torchrl_htse.video import mujoco_navigation_frames
 
-from ._task import Task, episode_trajectory, register_task, success_from_key
+from ._registry import register_task
+from ._task import Task, episode_trajectory, success_from_key
 
 #: How the intersection runs: env steps of 0.3 s (3 SUMO steps of 0.1 s, each checked for collisions), so
 #: that the embedding model's T = 30 steps cover the approach and the crossing, and episodes of at most 80
