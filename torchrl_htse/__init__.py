@@ -11,6 +11,8 @@ HTSE (hierarchical trajectory-space exploration) and its baselines, as TorchRL p
 * :mod:`torchrl_htse.collectors`, :mod:`torchrl_htse.population`: N agents collected and trained as one batch;
 * :mod:`torchrl_htse.htse`, :mod:`torchrl_htse.baselines`: the method and DvD-PPO / QD-PPO;
 * :mod:`torchrl_htse.experiment`: configs, the population factory, evaluation, run directories and reports;
+* :mod:`torchrl_htse.study`, :mod:`torchrl_htse.comparison`: many runs over seeds (here or on Ray), their
+  statistics, and the comparison of HTSE with its baselines;
 * :mod:`torchrl_htse.zoo`: the policies a run found, in one file.
 """
 

@@ -1,0 +1,275 @@
+"""What a comparison runs (its methods and their budget) and reading its finished runs back.
+
+A comparison's runs lie one folder per method and seed (``benchmarks/compare.py`` makes them as a
+:mod:`torchrl_htse.study`):
+
+    <out_dir>/runs/<method>/seed<s>/<recipe>-<time>/   (the recipe's run directory)
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+from collections.abc import Iterable, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+from torchrl_htse.study import WALL_TIME, RunSpec, find_run
+
+#: the methods of a comparison, HTSE first: it is tested against each of the others
+METHODS: tuple[str, ...] = ("HTSE", "DvD-PPO", "QD-PPO")
+#: the population budget every method gets, as recipe config fields
+SHARED_FIELDS: tuple[str, ...] = (
+    "num_agents",
+    "envs_per_agent",
+    "steps_per_iteration",
+    "iterations",
+    "eval_interval",
+)
+#: fields only the HTSE recipe has (its data policy, embedding model and selection)
+HTSE_FIELDS: tuple[str, ...] = (
+    "data_frames",
+    "data_envs",
+    "embedding_steps",
+    "embedding_hidden",
+    "num_keep",
+    "selection_interval",
+)
+#: the recipe of each method, a script in the repository's ``recipes/``; each takes ``--env`` and the task's
+#: gym options
+RECIPES: dict[str, str] = {"HTSE": "htse_point.py", "DvD-PPO": "dvd_ppo.py", "QD-PPO": "qd_ppo.py"}
+#: the options that say which task ``--env`` is (passed to every recipe as they are)
+TASK_OPTIONS: tuple[str, ...] = ("position_key", "success_key", "max_steps", "gym_kwargs")
+
+#: one finished run, as :func:`load_run` reads it
+Run = dict[str, Any]
+#: every finished run of a comparison: ``{method: {seed: run}}``
+Results = dict[str, dict[int, Run]]
+
+
+def htse_budget(env: str, task_options: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """The budget of the HTSE recipe on ``env``: its config with the task's defaults (``HTSEConfig.for_task``).
+
+    Returns:
+        Every field of :data:`SHARED_FIELDS` and :data:`HTSE_FIELDS` with its value.
+
+    Raises:
+        ValueError: if ``env`` names no task (or ``task_options`` do not fit it).
+
+    Examples:
+        >>> budget = htse_budget("maze")
+        >>> budget["steps_per_iteration"], budget["iterations"]
+        (100, 1200)
+    """
+    from torchrl_htse.htse import (
+        HTSEConfig,
+    )  # the method's defaults: the rest of this package needs none of it
+
+    cfg = HTSEConfig.for_task(env, **(task_options or {}))
+    return {name: getattr(cfg, name) for name in SHARED_FIELDS + HTSE_FIELDS}
+
+
+def budget_flags(values: Mapping[str, Any]) -> list[str]:
+    """Config fields as recipe flags.
+
+    Examples:
+        >>> budget_flags({"num_agents": 4, "gae_lambda": 0.95})
+        ['--num-agents', '4', '--gae-lambda', '0.95']
+    """
+    out: list[str] = []
+    for name, value in values.items():
+        out += [f"--{name.replace('_', '-')}", str(value)]
+    return out
+
+
+def seed_dir(out_dir: Path, method: str, seed: int) -> Path:
+    """The folder of one (method, seed) run of the comparison in ``out_dir``.
+
+    Examples:
+        >>> seed_dir(Path("compare_point"), "QD-PPO", 4).as_posix()
+        'compare_point/runs/QD-PPO/seed4'
+    """
+    return Path(out_dir) / "runs" / method / f"seed{seed}"
+
+
+def comparison_specs(
+    env: str,
+    seeds: int,
+    methods: Iterable[str],
+    budgets: Mapping[str, Mapping[str, Any]],
+    out_dir: Path,
+    *,
+    recipes: Path,
+    task_options: Mapping[str, Any] | None = None,
+) -> list[RunSpec]:
+    """Every (method, seed) run of the comparison, seed by seed, as a :class:`~torchrl_htse.study.Study` runs it.
+
+    Args:
+        env: the task of every run.
+        seeds: seeds ``0 .. seeds - 1`` of every method.
+        methods: the methods to run, of :data:`METHODS` (in that order whatever the order given).
+        budgets: each method's budget, config fields (:data:`SHARED_FIELDS`, and :data:`HTSE_FIELDS` for
+            HTSE): its flags, and what an existing run's config must hold (one made with another budget is
+            refused by :meth:`~torchrl_htse.study.Study.check`).
+        out_dir: the comparison's folder.
+
+    Keyword Args:
+        recipes: the folder of the recipes (:data:`RECIPES`).
+        task_options: :data:`TASK_OPTIONS` given, passed to every recipe.
+
+    Raises:
+        ValueError: naming ``methods`` or ``budgets``, for a method that is not one of :data:`METHODS` or
+            has no budget, or ``seeds`` below 1.
+
+    Examples:
+        >>> budget = {"iterations": 2}
+        >>> specs = comparison_specs("point", 2, ["QD-PPO", "HTSE"], {"HTSE": budget, "QD-PPO": budget},
+        ...                          Path("compare_point"), recipes=Path("recipes"))
+        >>> [spec.name for spec in specs]
+        ['HTSE seed 0', 'QD-PPO seed 0', 'HTSE seed 1', 'QD-PPO seed 1']
+        >>> specs[1].script.as_posix(), specs[1].args
+        ('recipes/qd_ppo.py', ('--env', 'point', '--seed', '0', '--iterations', '2'))
+    """
+    methods = list(methods)
+    unknown = [m for m in methods if m not in METHODS]
+    if unknown:
+        raise ValueError(f"methods: {unknown} are not methods of a comparison ({list(METHODS)})")
+    missing = [m for m in methods if m not in budgets]
+    if missing:
+        raise ValueError(f"budgets: no budget for {missing}")
+    if seeds < 1:
+        raise ValueError(f"seeds must be at least 1, got {seeds}")
+    extra = ["--env", env, *budget_flags({k: v for k, v in (task_options or {}).items() if v is not None})]
+    return [
+        RunSpec(
+            f"{method} seed {seed}",
+            Path(recipes) / RECIPES[method],
+            seed_dir(out_dir, method, seed),
+            args=(*extra, "--seed", str(seed), *budget_flags(budgets[method])),
+            expect=budgets[method],
+        )
+        for seed in range(seeds)
+        for method in METHODS
+        if method in methods
+    ]
+
+
+def _read_csv(path: Path) -> list[dict[str, float]]:
+    if not path.exists():
+        return []
+    with open(path, newline="") as f:
+        return [{k: float(v) for k, v in row.items() if v not in ("", None)} for row in csv.DictReader(f)]
+
+
+def trained_before_recall(config: Mapping[str, Any], evals: Sequence[Mapping[str, float]]) -> float | None:
+    """The success rate of the trained population at the end, where the run's final population is the one
+    after HTSE's final recall (``final_recall``); None for every other run.
+
+    The last ``eval.csv`` row holds the trained population in ``eval/`` and the recalled one in ``post/``.
+
+    Examples:
+        >>> trained_before_recall({"final_recall": True}, [{"eval/success_rate": 0.0, "post/success_rate": 0.1}])
+        0.0
+        >>> trained_before_recall({}, [{"eval/success_rate": 0.2}]) is None
+        True
+    """
+    if not config.get("final_recall") or not evals or "eval/success_rate" not in evals[-1]:
+        return None
+    return evals[-1]["eval/success_rate"]
+
+
+def load_run(run: Path) -> Run:
+    """One finished run: config, summary, median-agent curve and the frames it trained on.
+
+    Args:
+        run: a recipe's run directory, with ``config.json`` and ``summary.json``.
+
+    Returns:
+        ``{"run", "config", "summary", "wall_time_s", "process_wall_time", "iterations", "median_return",
+        "before_recall", "ppo_frames", "data_frames"}``: the wall time is the whole process's (the study's
+        ``wall_time.json`` beside the run directory, ``process_wall_time`` True) where there is one, else
+        the recipe's own, which starts at its population's training.
+
+    Raises:
+        ValueError: if ``run`` has no ``summary.json`` (it has not finished).
+    """
+    run = Path(run)
+    if not (run / "summary.json").exists():
+        raise ValueError(f"run: {run} has no summary.json (not a finished run)")
+    config = json.loads((run / "config.json").read_text())
+    summary = json.loads((run / "summary.json").read_text())
+    evals = _read_csv(run / "eval.csv")
+    ppo_frames = (
+        config["iterations"] * config["num_agents"] * config["envs_per_agent"] * config["steps_per_iteration"]
+    )
+    data_rows = _read_csv(run / "data.csv")
+    data_frames = int(sum(row.get("frames", 0.0) for row in data_rows)) if data_rows else 0
+    wall = run.parent / WALL_TIME
+    return {
+        "run": run,
+        "config": config,
+        # the whole process (start-up, HTSE's data and embedding stages, PPO, figures) when a study ran it;
+        # else the recipe's own wall_time_s, which starts at its population's training
+        "wall_time_s": json.loads(wall.read_text())["wall_time_s"]
+        if wall.exists()
+        else summary["wall_time_s"],
+        "process_wall_time": wall.exists(),
+        "summary": summary,
+        "iterations": [int(row["iteration"]) for row in evals],
+        "median_return": [row["eval/median_return"] for row in evals],
+        "before_recall": trained_before_recall(config, evals),
+        "ppo_frames": ppo_frames,
+        "data_frames": data_frames,
+    }
+
+
+def load_method(out_dir: Path, method: str) -> dict[int, Run]:
+    """Every finished seed of ``method`` under ``out_dir`` (:func:`load_run`), by seed; empty without any."""
+    runs: dict[int, Run] = {}
+    for folder in sorted((Path(out_dir) / "runs" / method).glob("seed*")):
+        run = find_run(folder)
+        if run is not None and (run / "summary.json").exists():
+            runs[int(folder.name.removeprefix("seed"))] = load_run(run)
+    return runs
+
+
+def load_comparison(out_dir: Path, methods: Iterable[str] = METHODS) -> Results:
+    """Every finished run of every method under ``out_dir``: ``{method: {seed: run}}``, each method present
+    (empty without finished runs).
+
+    Raises:
+        RuntimeError: if no method has a finished run, or the methods' population budgets
+            (:data:`SHARED_FIELDS`) differ.
+
+    Examples:
+        >>> import tempfile
+        >>> load_comparison(Path(tempfile.mkdtemp()))  # doctest: +ELLIPSIS
+        Traceback (most recent call last):
+        ...
+        RuntimeError: no finished run under .../runs
+    """
+    results = {method: load_method(out_dir, method) for method in methods}
+    if not any(results.values()):
+        raise RuntimeError(f"no finished run under {Path(out_dir) / 'runs'}")
+    budgets = {
+        m: {k: r["config"].get(k) for k in SHARED_FIELDS}
+        for m, runs in results.items()
+        for r in runs.values()
+    }
+    if len({json.dumps(b, sort_keys=True) for b in budgets.values()}) > 1:
+        raise RuntimeError(f"the runs under {out_dir} have different population budgets: {budgets}")
+    return results
+
+
+def run_commits(results: Results) -> list[str]:
+    """The commits that made the runs, as their ``summary.json`` say, sorted (``"unknown"`` for runs from
+    before summaries recorded it).
+
+    Examples:
+        >>> run = lambda commit: {"summary": {"commit": commit}}
+        >>> run_commits({"HTSE": {0: run("b2"), 1: run("a1")}, "QD-PPO": {0: {"summary": {}}}})
+        ['a1', 'b2', 'unknown']
+    """
+    return sorted(
+        {str(r["summary"].get("commit", "unknown")) for runs in results.values() for r in runs.values()}
+    )
