@@ -18,6 +18,7 @@ from typing import Any
 import torch
 
 from torchrl_htse._provenance import source_commit
+from torchrl_htse.comparison import markdown_cell
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results"
@@ -54,16 +55,6 @@ def write_results(
     if path.parent.resolve() == RESULTS.resolve():
         print(f"wrote {write_page(path)}")
     return path
-
-
-def markdown_cell(text: str) -> str:
-    r"""``text`` made safe for one cell of a Markdown table: a ``|`` in it (MAZE's route labels) is escaped.
-
-    Examples:
-        >>> print(markdown_cell("wall 1: gap 3 of 3 | wall 2: gap 2 of 2"))
-        wall 1: gap 3 of 3 \| wall 2: gap 2 of 2
-    """
-    return text.replace("|", "\\|")
 
 
 def _cell(value: Any) -> str:

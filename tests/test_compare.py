@@ -1,9 +1,11 @@
-"""benchmarks/compare.py end to end: two seeds of the three methods with a tiny budget, then the table alone."""
+"""benchmarks/compare.py end to end: two seeds of the three methods with a tiny budget, then the table alone.
+
+What it calls (reading runs, statistics, tables, pages) is tested in ``tests/comparison/`` and ``tests/study/``.
+"""
 
 from __future__ import annotations
 
 import json
-import re
 import subprocess
 import sys
 from pathlib import Path
@@ -18,9 +20,9 @@ TINY = [
 ]  # fmt: skip
 
 
-def run_compare(*args: str) -> subprocess.CompletedProcess:
+def run_script(name: str, *args: str) -> subprocess.CompletedProcess:
     return subprocess.run(
-        [sys.executable, str(ROOT / "benchmarks" / "compare.py"), *args],
+        [sys.executable, str(ROOT / "benchmarks" / name), *args],
         capture_output=True,
         text=True,
         timeout=300,
@@ -29,96 +31,16 @@ def run_compare(*args: str) -> subprocess.CompletedProcess:
     )
 
 
+def run_compare(*args: str) -> subprocess.CompletedProcess:
+    return run_script("compare.py", *args)
+
+
 def table_cells(out: Path, table: int = 0) -> dict[str, list[str]]:
     """The rows of the ``table``-th table of table.md (0: the methods, 1: HTSE against the baselines, 2: routes)."""
     tables = [t for t in (out / "table.md").read_text().split("\n\n") if t.startswith("| ")]
     lines = [line for line in tables[table].splitlines() if line.startswith("| ")]
     rows = [[cell.strip() for cell in line.strip("|").split("|")] for line in lines[1:]]
     return {row[0] if table != 1 else f"{row[0]} vs {row[2].split()[0]}": row[1:] for row in rows}
-
-
-sys.path.insert(0, str(ROOT / "benchmarks"))
-from compare import (  # noqa: E402
-    TABLE_METRICS,
-    bootstrap_mean_interval,
-    markdown_table,
-    permutation_test,
-    route_seed_counts,
-    routes_table,
-    table_rows,
-)
-
-
-def _fake_run(success: float, before_recall: float | None) -> dict:
-    final = {key: success for key, _ in TABLE_METRICS}
-    return {
-        "summary": {"final": final, "reached_goal": [success > 0]},
-        "config": {"final_recall": before_recall is not None},
-        "before_recall": before_recall,
-        "wall_time_s": 1.0,
-        "process_wall_time": True,
-        "ppo_frames": 10,
-        "data_frames": 0,
-    }
-
-
-def test_the_table_says_what_the_population_held_before_a_final_recall():
-    results = {
-        "HTSE": {0: _fake_run(0.1, 0.0), 1: _fake_run(0.2, 0.1), 2: _fake_run(0.0, 0.0)},
-        "DvD-PPO": {0: _fake_run(0.1, None)},
-    }
-    rows = table_rows(results)
-    assert rows[0]["before_recall"]["seeds_with_success"] == 1 and rows[1]["before_recall"] is None
-    table = markdown_table(rows, "maze")
-    assert "HTSE's final population is the one after its final recall" in table
-    assert "had 0.03 of its agents at the goal on average, and an agent at the goal in 1 of 3 runs" in table
-    assert "DvD-PPO's final population" not in table
-
-
-def test_route_counts_say_in_how_many_seeds_each_route_reached_the_goal():
-    def run(routes, reached):
-        return {"summary": {"routes": routes, "reached_goal": reached}}
-
-    runs = {
-        0: run(["above", "below", "did not pass"], [True, True, False]),
-        1: run(["above", "above", "did not pass"], [True, False, False]),
-        2: run(["below", "did not pass"], [False, False]),  # a route taken, but not to the goal
-    }
-    assert route_seed_counts(runs) == {"above": 2, "below": 1}
-    assert route_seed_counts(runs, together=True) == {"above": 1, "above + below": 1, "none": 1}
-    assert route_seed_counts({0: {"summary": {"routes": None, "reached_goal": None}}}) is None
-
-
-def test_routes_table_keeps_its_four_columns_when_a_route_label_holds_a_pipe():
-    maze_route = "wall 1: gap 3 of 3 | wall 2: gap 2 of 2 | wall 3: gap 2 of 2"
-    row = {
-        "method": "HTSE",
-        "seeds": [0, 1],
-        "seeds_with_success": 2,
-        "successful_routes": {maze_route: 2},
-        "successful_route_sets": {maze_route: 2},
-    }
-    line = routes_table([row]).splitlines()[-1]
-    cells = re.split(r"(?<!\\)\|", line)[1:-1]
-    assert len(cells) == 4, line
-    assert cells[2].strip() == maze_route.replace("|", "\\|") + " (2/2)"
-
-
-def test_permutation_test_is_exact_on_small_samples_and_finds_a_clear_difference():
-    assert permutation_test([1.0, 1.1, 0.9, 1.2, 1.0], [0.0, 0.1, -0.1, 0.2, 0.0]) == 2 / 252, (
-        "the extreme split"
-    )
-    assert permutation_test([0.5] * 5, [0.5] * 5) == 1.0
-    p = permutation_test([0.6, 0.5, 0.7, 0.4, 0.6], [0.5, 0.6, 0.4, 0.6, 0.5])
-    assert 0.3 < p <= 1.0, "no difference to speak of"
-    assert permutation_test([1.0] * 12, [0.0] * 12) < 0.001, "sampled splits when there are too many to list"
-
-
-def test_bootstrap_interval_holds_the_mean_and_shrinks_with_less_spread():
-    wide = bootstrap_mean_interval([0.0, 1.0, 0.2, 0.9, 0.5])
-    narrow = bootstrap_mean_interval([0.5, 0.52, 0.48, 0.51, 0.49])
-    assert wide[0] < 0.52 < wide[1] and narrow[0] < 0.5 < narrow[1]
-    assert narrow[1] - narrow[0] < (wide[1] - wide[0]) / 10
 
 
 def test_compare_runs_every_method_and_aggregates(tmp_path):
@@ -169,10 +91,12 @@ def test_compare_runs_every_method_and_aggregates(tmp_path):
     assert all(row["seeds"] == [0, 1] for row in payload["results"])
 
     # the results page: the table, what is significant in words, the figures; a task not compared says so
-    import results_page
-    from results_page import write_results_page
-
-    page = write_results_page(tmp_path, ("point", "maze")).read_text()
+    readme = tmp_path / "repository" / "README.md"
+    readme.parent.mkdir()
+    readme.write_text("# front\n<!-- results:start -->\nold\n<!-- results:end -->\nafter\n")
+    written = run_script("results_page.py", "--results", str(tmp_path), "--tasks", "point", "maze", "--readme", str(readme))  # fmt: skip
+    assert written.returncode == 0, written.stderr[-3000:]
+    page = (tmp_path / "README.md").read_text()
     assert f"Runs at commit `{payload['commit']}`" in page and (out / "table.md").read_text().strip() in page
     assert (
         page.count("- against DvD-PPO (2 and 2 seeds): ")
@@ -183,10 +107,6 @@ def test_compare_runs_every_method_and_aggregates(tmp_path):
         "(compare_point/median_agent_curve.png)" in page and "(compare_point/best5_trajectories.png)" in page
     )
     assert "## MAZE\n\nNo comparison at today's code yet" in page
-    readme = tmp_path / "repository" / "README.md"
-    readme.parent.mkdir()
-    readme.write_text("# front\n<!-- results:start -->\nold\n<!-- results:end -->\nafter\n")
-    results_page.main(["--results", str(tmp_path), "--tasks", "point", "maze", "--readme", str(readme)])
     front = readme.read_text()
     assert (
         "old" not in front
