@@ -17,6 +17,7 @@ LAYERS: dict[str, int] = {
     "_keys": 0,
     "_cores": 0,
     "_provenance": 0,
+    "_validation": 0,
     "modules": 1,
     "dpp": 1,
     "objectives": 2,

@@ -34,6 +34,8 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import torch
 
+from torchrl_htse._validation import check_positive
+
 if TYPE_CHECKING:
     from torchrl_htse.envs._layout import NavigationLayout
 
@@ -124,8 +126,7 @@ def write_video(frames: np.ndarray, path: str | Path, *, fps: float = 20.0) -> P
     frames = np.asarray(frames)
     if frames.ndim != 4 or frames.shape[-1] != 3 or frames.dtype != np.uint8 or frames.shape[0] < 1:
         raise ValueError(f"frames must be uint8 [F >= 1, H, W, 3], got {frames.dtype} {frames.shape}")
-    if not (isinstance(fps, int | float) and fps > 0):
-        raise ValueError(f"fps must be a positive number, got {fps!r}")
+    check_positive("fps", fps)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")
     if path.suffix == ".gif":

@@ -20,8 +20,8 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.weight_update import SharedMemWeightSyncScheme
 
 from torchrl_htse._keys import AGENT, MASK, TRAJ_IDS
+from torchrl_htse._validation import check_positive_int
 from torchrl_htse.modules._population import find_population_module
-from torchrl_htse.modules._validation import check_positive_int
 
 from ._env import as_population_env, population_env_factory, static_max_steps
 

@@ -11,8 +11,8 @@ from tensordict.utils import NestedKey
 from torchrl.data import LazyMemmapStorage, LazyTensorStorage, ReplayBuffer
 
 from torchrl_htse._keys import ACTION, DONE, NEXT, OBSERVATION, POSITION
+from torchrl_htse._validation import check_positive_int
 from torchrl_htse.data._windows import trajectory_windows
-from torchrl_htse.modules._validation import check_positive_int
 
 __all__ = ["TrajectoryDataset"]
 

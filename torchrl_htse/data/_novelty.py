@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import torch
 
-from torchrl_htse.modules._validation import check_positive_int
+from torchrl_htse._validation import check_positive_int
 from torchrl_htse.objectives import trajectory_distance
 
 __all__ = ["trajectory_novelty"]

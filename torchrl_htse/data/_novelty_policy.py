@@ -17,10 +17,10 @@ from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
 
 from torchrl_htse._keys import DONE, NEXT, OBSERVATION, POSITION, REWARD
+from torchrl_htse._validation import check_non_negative, check_positive, check_positive_int
 from torchrl_htse.data._dataset import TrajectoryDataset
 from torchrl_htse.data._windows import window_starts
 from torchrl_htse.modules import ReplayScoredActor, tanh_normal_kwargs
-from torchrl_htse.modules._validation import check_non_negative, check_positive, check_positive_int
 from torchrl_htse.objectives import trajectory_distance
 
 __all__ = ["NoveltySearchPolicy"]

@@ -9,7 +9,7 @@ from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
 
 from torchrl_htse._keys import DONE, NEXT
-from torchrl_htse.modules._validation import check_positive_int
+from torchrl_htse._validation import check_positive_int
 
 __all__ = ["trajectory_windows"]
 

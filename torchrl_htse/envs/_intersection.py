@@ -14,6 +14,8 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
+from torchrl_htse._validation import check_positive
+
 from .. import _keys as K
 from ._intersection_styles import INTERSECTION_STYLES, style_class
 from ._intersection_traffic import CrossingTraffic
@@ -43,12 +45,6 @@ def _batch_shape(num_envs: int | Sequence[int]) -> torch.Size:
     if not shape or not all(isinstance(n, int) and not isinstance(n, bool) and n >= 1 for n in shape):
         raise ValueError(f"num_envs must be a positive int or a tuple of positive ints, got {num_envs!r}")
     return torch.Size(shape)
-
-
-def _positive(name: str, value: float) -> float:
-    if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
-        raise ValueError(f"{name} must be a positive number, got {value!r}")
-    return float(value)
 
 
 class IntersectionEnv(EnvBase):
@@ -161,11 +157,11 @@ class IntersectionEnv(EnvBase):
             raise ValueError(f"max_steps must be an int >= 1, got {max_steps!r}")
         self.observed_cars = observed_cars
         self.max_steps = max_steps
-        self.step_length = _positive("step_length", step_length)
+        self.step_length = check_positive("step_length", step_length)
         if not isinstance(frame_skip, int) or isinstance(frame_skip, bool) or frame_skip < 1:
             raise ValueError(f"frame_skip must be an int >= 1, got {frame_skip!r}")
         self.frame_skip = frame_skip
-        self.position_scale = _positive("position_scale", position_scale)
+        self.position_scale = check_positive("position_scale", position_scale)
         if not (
             isinstance(initial_speed, int | float) and math.isfinite(initial_speed) and initial_speed >= 0
         ):
@@ -202,7 +198,7 @@ class IntersectionEnv(EnvBase):
             raise ValueError(f"goal_x must lie past the junction, in (0, {x_max:.1f}] m, got {goal_x!r}")
         self.start_x, self.goal_x = float(start_x), float(goal_x)
         self.goal = np.array([self.goal_x, self.lane_y])
-        self.distance_scale = _positive(
+        self.distance_scale = check_positive(
             "distance_scale", self.goal_x - self.start_x if distance_scale is None else distance_scale
         )
         self._car_speed = min(

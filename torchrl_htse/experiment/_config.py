@@ -8,7 +8,6 @@ at once, naming the field and what is allowed.
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 from collections.abc import Sequence
 from dataclasses import dataclass, fields
@@ -16,6 +15,7 @@ from pathlib import Path
 from typing import Any, ClassVar, TypeVar
 
 from torchrl_htse._cores import affinity_cores
+from torchrl_htse._validation import check_positive, check_positive_int
 from torchrl_htse.experiment._threads import MAX_DEFAULT_TRAIN_THREADS, usable_cores
 from torchrl_htse.population import PPO_DEFAULTS
 from torchrl_htse.tasks import Task, resolve_task
@@ -33,26 +33,13 @@ def require_positive_ints(cfg: object, *names: str, allow_none: bool = False) ->
         ValueError: iterations must be a positive int, got 0
     """
     for name in names:
-        value = getattr(cfg, name)
-        if allow_none and value is None:
-            continue
-        if not isinstance(value, int) or isinstance(value, bool) or value < 1:
-            raise ValueError(
-                f"{name} must be a positive int{' or None' if allow_none else ''}, got {value!r}"
-            )
+        check_positive_int(name, getattr(cfg, name), allow_none=allow_none)
 
 
 def require_positive(cfg: object, *names: str) -> None:
-    """Raise ``ValueError`` naming the first of ``names`` that is not a number > 0."""
+    """Raise ``ValueError`` naming the first of ``names`` that is not a finite number > 0."""
     for name in names:
-        value = getattr(cfg, name)
-        if (
-            isinstance(value, bool)
-            or not isinstance(value, int | float)
-            or not math.isfinite(value)
-            or not value > 0
-        ):
-            raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
+        check_positive(name, getattr(cfg, name))
 
 
 @dataclass

@@ -14,6 +14,7 @@ from contextlib import contextmanager
 import torch
 
 from torchrl_htse._cores import usable_cores
+from torchrl_htse._validation import check_positive_int
 
 __all__ = ["MAX_DEFAULT_TRAIN_THREADS", "torch_threads", "usable_cores"]
 
@@ -34,8 +35,7 @@ def torch_threads(threads: int) -> Iterator[None]:
         >>> torch.get_num_threads()
         1
     """
-    if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
-        raise ValueError(f"threads must be a positive int, got {threads!r}")
+    check_positive_int("threads", threads)
     before = torch.get_num_threads()
     if threads == before:
         yield

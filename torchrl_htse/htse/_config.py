@@ -5,8 +5,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import ClassVar
 
+from torchrl_htse._validation import check_non_negative
 from torchrl_htse.experiment import PopulationConfig, require_positive, require_positive_ints
-from torchrl_htse.modules._validation import check_non_negative
 
 
 @dataclass

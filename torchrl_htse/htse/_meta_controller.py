@@ -11,10 +11,10 @@ import torch
 from tensordict import TensorDictBase
 
 from torchrl_htse._keys import MASK, NEXT, OBSERVATION, POSITION
+from torchrl_htse._validation import check_positive_int
 from torchrl_htse.collectors import PopulationCollector
 from torchrl_htse.dpp import select
 from torchrl_htse.modules import TrajectoryVAE, ZConditionedActor
-from torchrl_htse.modules._validation import check_positive_int
 from torchrl_htse.population import PopulationPPO, TrajectoryHold, rollout_returns
 
 
@@ -74,8 +74,7 @@ def trajectory_embedding(vae: TrajectoryVAE, states: torch.Tensor, window: int) 
         (torch.Size([3, 32]), True)
     """
     n, length, f = states.shape
-    if not isinstance(window, int) or window < 1:
-        raise ValueError(f"window must be a positive int, got {window!r}")
+    check_positive_int("window", window)
     num_windows = max(1, math.ceil((length - 1) / window))
     padded_length = num_windows * window + 1
     if padded_length > length:
@@ -250,8 +249,7 @@ class MetaController:
             raise ValueError(f"ppo: trains {ppo.num_agents} agents, the collector holds {n}; they must match")
         if not isinstance(num_keep, int) or not 1 <= num_keep <= n:
             raise ValueError(f"num_keep must be an int in [1, {n}], got {num_keep!r}")
-        if not isinstance(interval, int) or interval < 1:
-            raise ValueError(f"interval must be a positive int, got {interval!r}")
+        check_positive_int("interval", interval)
         if not 0 <= theta < 1:
             raise ValueError(f"theta must be in [0, 1), got {theta!r}")
         if not isinstance(elitist, bool):

@@ -23,6 +23,7 @@ from torchrl.data import Composite, TensorSpec
 from torchrl.modules import ProbabilisticActor, TanhNormal
 
 from torchrl_htse._keys import ACTION, ACTION_LOG_PROB
+from torchrl_htse._validation import check_positive_int
 from torchrl_htse.modules._replay_scored_actor import ReplayScoredActor, tanh_normal_kwargs
 from torchrl_htse.modules._stacked import StackedPlan, compile_stacked
 
@@ -116,8 +117,7 @@ class PopulationModule(TensorDictModuleBase):
             >>> population.params["module", "weight"].shape
             torch.Size([10, 1, 3])
         """
-        if not isinstance(num_agents, int) or isinstance(num_agents, bool) or num_agents < 1:
-            raise ValueError(f"num_agents: expected a positive integer, got {num_agents!r}.")
+        check_positive_int("num_agents", num_agents)
         return cls([factory() for _ in range(num_agents)])
 
     @property

@@ -11,8 +11,8 @@ from torch import nn
 from torchrl.envs.utils import ExplorationType, exploration_type
 
 from torchrl_htse._keys import OBSERVATION, RECONSTRUCTION, Z_LOC, Z_SCALE, Z
+from torchrl_htse._validation import check_positive, check_positive_int, check_probability
 from torchrl_htse.modules._layout import read_per_trajectory, read_trajectories, write_per_trajectory
-from torchrl_htse.modules._validation import check_positive, check_positive_int, check_probability
 
 __all__ = ["TrajectoryDecoder", "TrajectoryEncoder", "TrajectoryVAE"]
 

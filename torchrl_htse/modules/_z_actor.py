@@ -13,9 +13,9 @@ from torchrl.data import Bounded
 from torchrl.modules import MLP, ProbabilisticActor, TanhNormal
 
 from torchrl_htse._keys import ACTION, OBSERVATION, Z
+from torchrl_htse._validation import check_positive_int
 from torchrl_htse.modules._replay_scored_actor import ReplayScoredActor, tanh_normal_kwargs
 from torchrl_htse.modules._scale import normal_param_extractor
-from torchrl_htse.modules._validation import check_positive_int
 
 __all__ = ["ZConditionedActor"]
 

@@ -11,9 +11,9 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.objectives import LossModule
 
 from torchrl_htse._keys import ACTION, OBSERVATION, POSITION
+from torchrl_htse._validation import check_non_negative, check_positive
 from torchrl_htse.modules import TrajectoryVAE, ZConditionedActor
 from torchrl_htse.modules._layout import read_trajectories
-from torchrl_htse.modules._validation import check_non_negative, check_positive
 from torchrl_htse.objectives._functional import (
     behavior_cloning_loss,
     gaussian_reconstruction_loss,

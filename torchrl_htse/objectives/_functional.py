@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 
-from torchrl_htse.modules._validation import check_positive
+from torchrl_htse._validation import check_positive
 
 __all__ = [
     "behavior_cloning_loss",

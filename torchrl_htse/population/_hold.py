@@ -23,9 +23,9 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from torchrl_htse._keys import ACTION, MASK
+from torchrl_htse._validation import check_non_negative, check_positive_int
 from torchrl_htse.modules import find_population_module
 from torchrl_htse.modules._tanh_normal import TanhNormalMath
-from torchrl_htse.modules._validation import check_non_negative, check_positive_int
 from torchrl_htse.objectives import behavior_cloning_loss
 
 from ._fused import _tanh_normal_sampler

@@ -13,6 +13,8 @@ from collections.abc import Iterable
 import torch
 from torch import nn
 
+from torchrl_htse._validation import check_positive_int
+
 __all__ = ["PopulationAdam", "clip_grad_norm_per_agent"]
 
 
@@ -65,8 +67,7 @@ class PopulationAdam(torch.optim.Optimizer):
         betas: tuple[float, float] = (0.9, 0.999),
         eps: float = 1e-8,
     ) -> None:
-        if not isinstance(num_agents, int) or num_agents < 1:
-            raise ValueError(f"num_agents: expected a positive integer, got {num_agents!r}.")
+        check_positive_int("num_agents", num_agents)
         if not lr > 0:
             raise ValueError(f"lr: expected a positive float, got {lr!r}.")
         if not (0 <= betas[0] < 1 and 0 <= betas[1] < 1):

@@ -28,6 +28,7 @@ from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
 
 from torchrl_htse._keys import ACTION, ACTION_LOG_PROB, DONE, MASK, NEXT, REWARD, TERMINATED
+from torchrl_htse._validation import check_positive_int
 from torchrl_htse.modules import find_population_module
 
 from ._fused import FusedClipPPO
@@ -208,8 +209,8 @@ class PopulationPPO(nn.Module):
         for name, term in (("extra_loss", extra_loss), ("regularizer", regularizer)):
             if term is not None and not callable(term):
                 raise ValueError(f"{name}: expected a callable or None, got {type(term).__name__}.")
-        _positive_int(minibatch_size, "minibatch_size")
-        _positive_int(num_epochs, "num_epochs")
+        check_positive_int("minibatch_size", minibatch_size)
+        check_positive_int("num_epochs", num_epochs)
         if not 0 <= gamma <= 1:
             raise ValueError(f"gamma: expected a float in [0, 1], got {gamma!r}.")
         if not 0 <= lmbda <= 1:
@@ -567,8 +568,3 @@ def _explained_variance(flat: TensorDictBase) -> torch.Tensor:
     value = flat.get("state_value").reshape(n, -1)
     target = flat.get("value_target").reshape(n, -1)
     return (1 - (target - value).var(-1) / target.var(-1).clamp(min=1e-8)).detach()
-
-
-def _positive_int(value: Any, name: str) -> None:
-    if not isinstance(value, int) or isinstance(value, bool) or value < 1:
-        raise ValueError(f"{name}: expected a positive integer, got {value!r}.")

@@ -8,6 +8,7 @@ from pathlib import Path
 from typing import Any, Protocol
 
 from torchrl_htse._cores import usable_cores
+from torchrl_htse._validation import check_positive_int
 
 from ._execute import Attempt, run_attempt
 from ._spec import RunSpec
@@ -45,12 +46,11 @@ class LocalBackend:
         >>> LocalBackend(jobs=0)
         Traceback (most recent call last):
         ...
-        ValueError: jobs must be a positive integer, got 0
+        ValueError: jobs must be a positive int, got 0
     """
 
     def __init__(self, jobs: int = 1) -> None:
-        if not isinstance(jobs, int) or jobs < 1:
-            raise ValueError(f"jobs must be a positive integer, got {jobs!r}")
+        check_positive_int("jobs", jobs)
         self.jobs = jobs
         #: OMP_NUM_THREADS of each run (None: inherited)
         self.threads = (

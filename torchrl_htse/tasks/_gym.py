@@ -24,6 +24,7 @@ from torchrl.envs import (
 from torchrl.envs.gym_like import BaseInfoDictReader
 
 from torchrl_htse._keys import OBSERVATION, POSITION
+from torchrl_htse._validation import check_positive_int
 
 from ._task import Task, success_from_key
 
@@ -186,8 +187,7 @@ def GymTask(
         raise ValueError(
             f"max_steps: {env_id!r} has no episode limit of its own; give one (e.g. --max-steps 500)"
         )
-    if isinstance(steps, bool) or not isinstance(steps, int) or steps < 1:
-        raise ValueError(f"max_steps must be a positive int, got {steps!r}")
+    check_positive_int("max_steps", steps)
     if gym_kwargs is not None and not isinstance(gym_kwargs, dict):
         raise ValueError(f"gym_kwargs must be a dict (a JSON object), got {type(gym_kwargs).__name__}")
     kwargs_json = json.dumps(gym_kwargs or {}, sort_keys=True)

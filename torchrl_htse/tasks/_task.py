@@ -22,6 +22,7 @@ from torchrl.envs import (
 )
 
 from torchrl_htse._keys import MASK, NEXT, POSITION
+from torchrl_htse._validation import check_positive_int
 
 #: ``make_env(batch_shape, seed=None) -> EnvBase``: builds the task's environment for a batch shape.
 EnvFactory = Callable[..., EnvBase]
@@ -111,8 +112,7 @@ class Task:
             raise ValueError(
                 f"make_env must be callable (batch_shape, seed=None) -> EnvBase, got {self.make_env!r}"
             )
-        if isinstance(self.max_steps, bool) or not isinstance(self.max_steps, int) or self.max_steps < 1:
-            raise ValueError(f"max_steps must be a positive int, got {self.max_steps!r}")
+        check_positive_int("max_steps", self.max_steps)
         for hook in ("success", "route_class", "draw", "figures", "episode_metrics", "render"):
             value = getattr(self, hook)
             if value is not None and not callable(value):

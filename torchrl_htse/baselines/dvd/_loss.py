@@ -26,8 +26,8 @@ from tensordict.utils import NestedKey
 from torchrl.objectives import LossModule
 
 from torchrl_htse._keys import ACTION
+from torchrl_htse._validation import check_non_negative, check_positive, check_positive_int
 from torchrl_htse.modules import find_population_module
-from torchrl_htse.modules._validation import check_non_negative, check_positive, check_positive_int
 
 __all__ = ["DvDLoss", "dvd_kernel", "dvd_log_det"]
 

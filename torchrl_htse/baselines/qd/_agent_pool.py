@@ -8,6 +8,8 @@ from typing import Any
 import torch
 from tensordict import TensorDictBase
 
+from torchrl_htse._validation import check_positive_int
+
 from ._archive import OutcomeArchive, _check_points, merge_nearest, nearest_distances
 from ._pareto import pareto_order
 
@@ -65,10 +67,7 @@ class AgentPool:
     """
 
     def __init__(self, *, capacity: int | None = None) -> None:
-        if capacity is not None and (
-            isinstance(capacity, bool) or not isinstance(capacity, int) or capacity < 1
-        ):
-            raise ValueError(f"capacity must be a positive int or None, got {capacity!r}")
+        check_positive_int("capacity", capacity, allow_none=True)
         self.capacity = capacity
         self._store: TensorDictBase | None = None  # the agents' parameters, one row each (and free rows)
         self._rows = torch.zeros(0, dtype=torch.long)  # the store row of each agent, in pool order

@@ -9,6 +9,7 @@ from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
 
 from torchrl_htse._keys import DONE, MASK, NEXT, POSITION, REWARD
+from torchrl_htse._validation import check_positive_int
 
 __all__ = ["OutcomeArchive", "episode_outcomes", "knn_novelty", "outcome_novelty_reward", "rollout_outcomes"]
 
@@ -132,13 +133,9 @@ class OutcomeArchive:
     """
 
     def __init__(self, outcome_dim: int = 2, *, k: int = 10, capacity: int | None = None) -> None:
-        for name, value in (("outcome_dim", outcome_dim), ("k", k)):
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ValueError(f"{name} must be a positive int, got {value!r}")
-        if capacity is not None and (
-            isinstance(capacity, bool) or not isinstance(capacity, int) or capacity < 1
-        ):
-            raise ValueError(f"capacity must be a positive int or None, got {capacity!r}")
+        check_positive_int("outcome_dim", outcome_dim)
+        check_positive_int("k", k)
+        check_positive_int("capacity", capacity, allow_none=True)
         self.outcome_dim = outcome_dim
         self.k = k
         self.capacity = capacity
