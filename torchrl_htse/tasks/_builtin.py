@@ -49,9 +49,9 @@ POINT_BUDGET: dict[str, Any] = {
     "checkpoint_interval": 25,
 }
 
-#: HTSE's defaults on POINT, as measured (see docs/results): POINT's budget, GAE lambda 1 (every
-#: selection gives half the agents a fresh critic, whose early guesses pulled them to the wall at 0.95),
-#: and one interval without selection at the end, so the final population is trained, not half fresh.
+#: HTSE's defaults on POINT: POINT's budget, GAE lambda 1 (half the agents get a fresh, untrained critic at
+#: every selection, and lambda 1 keeps their advantages off it), and one interval without selection at the
+#: end, so the final population is trained, not half fresh: benchmarks/results/htse_point_default/
 POINT_HTSE_DEFAULTS: dict[str, Any] = {
     "selection_interval": 50,
     **POINT_BUDGET,
@@ -118,11 +118,8 @@ POINT = navigation_task(
     defaults={
         "population": POINT_BUDGET,
         "htse": POINT_HTSE_DEFAULTS,
-        # equal tuning on seeds 100-101 (benchmarks/results/tuning_point/dvd_point): 0.50 of the agents
-        # at the goal with 1.0, 0.25 with 0.95
+        # picked by equal tuning: benchmarks/results/tuning_point/
         "dvd": {"gae_lambda": 1.0},
-        # the same sweep for QD-PPO (benchmarks/results/tuning_point/qd_point): 0.25 at the goal with 1.0,
-        # 0.15 with 0.95
         "qd": {"gae_lambda": 1.0},
     },
     description="a point mass goes round a wall to a goal, above or below (200 steps)",
@@ -135,26 +132,22 @@ MAZE = navigation_task(
     maze_route_class,
     MAZE_ROUTES,
     defaults={
-        # every method: PPO grew stuck agents' action scale to 15-30, so that even the agents at the goal
-        # reached it in none of their sampled rollouts and training lost the route (benchmarks/action_noise.py)
+        # every method: a ceiling on the action scale, so that the sampled rollouts PPO learns from still
+        # follow the policy's route: benchmarks/results/htse_maze_experiments/
         "population": {"max_action_scale": 1.5, **POINT_BUDGET, "iterations": 1200},
         "htse": {
             **POINT_HTSE_DEFAULTS,
             "selection_interval": 100,  # paper: M = 100 on MAZE
             "iterations": 1200,
-            # equal tuning on seeds 100-101 (benchmarks/results/tuning_maze/htse_maze): an agent at the goal at
-            # the end of both runs with 1.0, of neither with 0.95
-            "gae_lambda": 1.0,
-            "final_iterations": 0,  # the setting MAZE's results were measured with
+            "gae_lambda": 1.0,  # picked by equal tuning: benchmarks/results/tuning_maze/
+            "final_iterations": 0,  # selections up to the end, as in MAZE's comparison
             "elitist": True,  # a found route that training loses comes back at the next selection
-            # ... and after the last iteration: seeds 2 and 4 lost theirs in the last 100 iterations
+            # ... and after the last iteration, which no selection follows
             "final_recall": True,
         },
-        # equal tuning on seeds 100-101 (benchmarks/results/tuning_maze/dvd_maze): no agent at the goal at the
-        # end with either lambda; 1.0 has the higher QD-score (40,139 against 34,618)
+        # picked by equal tuning (benchmarks/results/tuning_maze/); QD-PPO's 0.95 is PPO's default, written
+        # out so that the recipe keeps running the pick
         "dvd": {"gae_lambda": 1.0},
-        # equal tuning (benchmarks/results/tuning_maze/qd_maze): 0.95 put 4 agents at the goal in seed 100 (0 in
-        # 101), 1.0 none in either; 0.95 is PPO's default, written out so that the pick stays what the recipe runs
         "qd": {"gae_lambda": 0.95},
     },
     description="a point mass passes three walls, each with several gaps, to a goal (400 steps)",
@@ -235,11 +228,9 @@ INTERSECTION = Task(
             "gae_lambda": 0.95,
             "final_iterations": 0,
         },
-        # equal tuning on seeds 100-101 (benchmarks/results/tuning_intersection/dvd_intersection): success 0.6
-        # with either lambda; 1.0 has the higher median return (-76.0 against -87.6; no archive, no QD-score)
+        # picked by equal tuning (benchmarks/results/tuning_intersection/); QD-PPO's 0.95 is PPO's default,
+        # written out so that the recipe keeps running the pick
         "dvd": {"gae_lambda": 1.0},
-        # equal tuning (benchmarks/results/tuning_intersection/qd_intersection): success 0.25 with 0.95,
-        # 0.20 with 1.0; 0.95 is PPO's default, written out so that the pick stays what the recipe runs
         "qd": {"gae_lambda": 0.95},
     },
     description="an ego car crosses an intersection with crossing traffic on SUMO (80 steps of 0.3 s)",
