@@ -58,9 +58,8 @@ class NoveltySearchPolicy:
         position_key: the positions compared by the trajectory distance.
         within_batch: also count the rollout's other windows as neighbours (novelty search's "archive and
             population"), so that copies doing the same thing are not novel either. ``False``: the dataset
-            only, as the paper words it. On POINT (32 copies, 640k frames, seed 0) it raises the grid
-            coverage from 0.925 to 0.985 (random actions: 0.56), while 28% of its episodes get past the
-            wall against 34% without it; see ``benchmarks/novelty_coverage.py``.
+            only, as the paper words it. ``True`` covers more of the arena, with fewer episodes past
+            POINT's wall (``benchmarks/results/novelty_coverage.json``).
 
     Examples:
         >>> from torchrl_htse.data import NoveltySearchPolicy, TrajectoryDataset

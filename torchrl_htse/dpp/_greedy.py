@@ -210,16 +210,16 @@ def check_read_rows(fn: str, kernel: torch.Tensor, picks: torch.Tensor, scale: t
 
 #: Rows of the kernel per block of :func:`check_read_rows_numpy`: the block's gap ``[256, k]`` and the
 #: matching slice of the picked rows stay in cache, where one ``[N, k]`` pass reads the picked rows
-#: across, k rows at a time (1.2-1.8x slower at N = 2000, k = 100 and N = 5000, k = 200). A kernel
-#: of at most this many rows is checked in one block.
+#: across, k rows at a time (docs/performance.md#dpp-selection). A kernel of at most this many rows is
+#: checked in one block.
 CHECK_BLOCK = 256
 
 
 def check_diagonal_numpy(fn: str, matrix: np.ndarray, rtol: float) -> float:
     """:func:`check_diagonal` for one kernel ``[N, N]`` as a NumPy array; returns ``max |L_ii|``.
 
-    ``argmin`` and ``argmax`` (a fraction of a microsecond each, where a NumPy reduction costs a few on
-    a small kernel) find the smallest and largest entry; both return the first NaN if there is one.
+    ``argmin`` and ``argmax`` (cheaper than a NumPy reduction on a small kernel) find the smallest and
+    largest entry; both return the first NaN if there is one.
     """
     diag = matrix.diagonal()
     low, high = diag.item(diag.argmin()), diag.item(diag.argmax())
@@ -355,8 +355,8 @@ def greedy_map(
     Keyword Args:
         return_log_det: also return ``log det(L_Y)`` of the picked set (``0`` for an empty set).
         check: check the kernel's entries (see Raises). Reading the picked columns touches a large
-            part of the kernel's memory: a quarter to a half of the greedy's own time at N = 5000,
-            k = 200, up to as much as the greedy at N = 2000, k = 100. ``False`` skips these
+            part of the kernel's memory and can cost up to as much as the greedy itself
+            (``benchmarks/dpp_speed.py``). ``False`` skips these
             checks, for a kernel known to be valid (built symmetric and finite), and gives the same
             picks on it; on an invalid kernel the picks are then unspecified. The shape, dtype,
             ``k`` and ``eps`` are checked either way.

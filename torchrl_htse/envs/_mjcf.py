@@ -7,8 +7,8 @@ import mujoco
 from ._layout import NavigationLayout
 
 #: Physics step of the MJCF model (seconds). An environment step is ``frame_skip`` of these (default 2,
-#: dt = 0.05 s). 0.025 s is 2.2x faster than 0.01 s x 5 for the same dt; at 1 m/s the agent moves 2.5 cm
-#: per physics step, well under the 10 cm walls, and contacts stay stiff enough (under 1 mm penetration).
+#: dt = 0.05 s): few physics steps per env step are cheap, and at 1 m/s the agent moves 2.5 cm per physics
+#: step, well under the 10 cm walls (measurements: docs/performance.md#environments).
 TIMESTEP = 0.025
 #: Radius of the point mass (metres).
 AGENT_RADIUS = 0.05

@@ -9,9 +9,9 @@ from ._navigation import NavigationEnv
 from ._routes import first_crossing_index
 
 #: x of the wall between start and goal. An agent heading straight for the goal ends against its middle,
-#: 0.75 from the goal (about -137 over 200 steps); going round costs about -60 along scripted waypoints and
-#: -25 to -45 for trained agents: deceptive, as the reward only gets worse on the way to either end of the
-#: wall, but with a clear optimum.
+#: 0.75 from the goal (about -137 over 200 steps); going round costs about -60 along scripted waypoints, less
+#: for a trained agent: deceptive, as the reward only gets worse on the way to either end of the wall, but
+#: with a clear optimum.
 _WALL_X = 0.0
 #: Half-length of the wall (it spans ``y`` in ``[-0.5, 0.5]``, plus its thickness).
 _WALL_HALF_LENGTH = 0.5

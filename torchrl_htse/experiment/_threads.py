@@ -2,8 +2,8 @@
 
 Collection steps small networks between native physics calls: there one torch thread is fastest
 (more only wake idle threads). Gradient steps (the PPO update, the embedding model's fit) run alone
-and their batched matrix products and elementwise operations split across cores: on two cores a
-POINT update takes 0.19 s with two threads against 0.24 s with one.
+and their batched matrix products and elementwise operations split across cores, so they get more
+(docs/performance.md#threads-and-a-busy-machine).
 """
 
 from __future__ import annotations

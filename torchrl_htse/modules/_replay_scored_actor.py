@@ -44,8 +44,8 @@ class ReplayScoredActor(ProbabilisticActor):
     tens of nats for a policy that pushes full-speed actions. The importance ratio of those samples is then
     ``exp(tens)`` before any update: the clipped objective takes their unclipped, huge terms whenever the
     advantage has the other sign, and the update leaves the trust region. Use it with the bounded location
-    of :func:`tanh_normal_kwargs`; together they took the median per-update KL of default POINT runs from
-    0.075-0.58 to 0.012-0.024 (this actor alone did not: the spike at the clamped ``atanh`` remained).
+    of :func:`tanh_normal_kwargs`, which removes the density's spike at the clamped ``atanh`` that this
+    actor alone leaves (what the two do to PPO's KL: docs/method.md).
 
     This actor samples as its parent does, then writes the log-probability recomputed from the written
     action by a fresh distribution (no cached pre-image), which is exactly what
