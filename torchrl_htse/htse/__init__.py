@@ -3,7 +3,7 @@
 * :class:`MetaController` (Fig. 2): initialises agents from sampled ``z``, keeps ``K`` by DPP over (return,
   trajectory embedding) every ``M`` iterations (Eq. (6)-(9)) and mutates the rest;
   :func:`trajectory_embedding` and :func:`evaluation_states`, how an agent's trajectory is embedded;
-  :class:`SelectionEvent`, one selection as recorded.
+  :class:`SelectionEvent`, one selection as recorded; :func:`selection_due`, the schedule.
 * :class:`HTSEConfig`: the method's settings on top of the population's.
 * The stages of a run: :func:`collect_trajectory_dataset` (the novelty-seeking data policy),
   :func:`fit_embedding_model` (Eq. (5)), :func:`trajectory_embedding_stage` (both, once per run), and
@@ -13,7 +13,13 @@
 from __future__ import annotations
 
 from ._config import HTSEConfig
-from ._meta_controller import MetaController, SelectionEvent, evaluation_states, trajectory_embedding
+from ._meta_controller import (
+    MetaController,
+    SelectionEvent,
+    evaluation_states,
+    selection_due,
+    trajectory_embedding,
+)
 from ._stages import (
     collect_trajectory_dataset,
     fit_embedding_model,
@@ -29,6 +35,7 @@ __all__ = [
     "evaluation_states",
     "fit_embedding_model",
     "make_meta_controller",
+    "selection_due",
     "trajectory_embedding",
     "trajectory_embedding_stage",
 ]

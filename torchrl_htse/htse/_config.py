@@ -8,6 +8,8 @@ from typing import ClassVar
 from torchrl_htse._validation import check_non_negative
 from torchrl_htse.experiment import PopulationConfig, require_positive, require_positive_ints
 
+from ._meta_controller import selection_due
+
 
 @dataclass
 class HTSEConfig(PopulationConfig):
@@ -133,7 +135,9 @@ class HTSEConfig(PopulationConfig):
             [50, 100, 150, 200]
         """
         final = self.selection_interval if self.final_iterations is None else self.final_iterations
-        return iteration % self.selection_interval == 0 and iteration + final < self.iterations
+        return selection_due(
+            iteration, self.selection_interval, iterations=self.iterations, final_iterations=final
+        )
 
     def recalls_after(self, iteration: int) -> bool:
         """Whether :meth:`MetaController.recall` follows ``iteration``: after the last one, with ``final_recall``.

@@ -87,6 +87,24 @@ def trajectory_embedding(vae: TrajectoryVAE, states: torch.Tensor, window: int) 
     return torch.nn.functional.normalize(z.reshape(n, -1), dim=-1)
 
 
+def selection_due(
+    iteration: int, interval: int, *, iterations: int | None = None, final_iterations: int = 0
+) -> bool:
+    """HTSE's selection schedule: whether a selection follows ``iteration`` (1-based count of finished
+    iterations): every ``interval`` iterations (the paper's M) and, in a run of ``iterations``, never in its
+    last ``final_iterations`` nor after its last one (the last population is the one reported).
+
+    Examples:
+        >>> [i for i in range(1, 11) if selection_due(i, 3)]
+        [3, 6, 9]
+        >>> [i for i in range(1, 301) if selection_due(i, 50, iterations=300, final_iterations=100)]
+        [50, 100, 150]
+    """
+    if iteration < 1 or iteration % interval:
+        return False
+    return iterations is None or iteration + final_iterations < iterations
+
+
 def restoration_slots(free: list[int], origins: list[int]) -> list[int]:
     """The slots that earlier agents come back into: their own where it is free, else the first free ones.
 
@@ -464,8 +482,9 @@ class MetaController:
         return self.select_and_mutate(iteration, evaluation.rollout, evaluation.route_classes)
 
     def step(self, iteration: int) -> SelectionEvent | None:
-        """Select and mutate when ``iteration`` (1-based count of finished iterations) is a multiple of ``interval``."""
-        if iteration > 0 and iteration % self.interval == 0:
+        """Select and mutate when ``iteration`` (1-based count of finished iterations) is a multiple of ``interval``
+        (:func:`selection_due`; the recipes add the end of the run through :meth:`HTSEConfig.selects_after`)."""
+        if selection_due(iteration, self.interval):
             return self.select_and_mutate(iteration)
         return None
 
