@@ -101,7 +101,8 @@ def comparison_section(folder: Path, task: str, *, relative_to: Path) -> str:
         + f"Runs at commit `{record.get('commit', 'unknown')}`, "
         + ", ".join(f"{m}: {n} seeds" for m, n in seeds.items())
         + f"; made by `{record.get('command', 'python benchmarks/compare.py')}` "
-        + f"(run folders, without checkpoints: [`{where}/runs/`]({where}/runs)).\n",
+        + "(run folders, stripped by `benchmarks/publish_runs.py` to what the tables and pages read: "
+        + f"[`{where}/runs/`]({where}/runs)).\n",
     ]
     tests = record.get("tests") or []
     if tests:
