@@ -6,8 +6,9 @@
   :func:`make_critics`), whose ``state_dict`` holds everything a resume needs.
 * :func:`evaluate_population`, :func:`grade_rollout`, :class:`Evaluation`: deterministic evaluation graded
   by what the task has (success, route classes, arena) and what every task has (returns, behaviour).
-* :class:`RecipeRun`: run directory, CSV/wandb logging, progress bar, atomic checkpoints, resume;
-  :class:`RunDirectory`, the folder itself.
+* :class:`RecipeRun`: run directory, CSV logging, progress bar, atomic checkpoints, resume;
+  :class:`RunDirectory`, the folder itself; :class:`RunLoggers`, the same rows, the config and the figures in
+  TorchRL's loggers (``--logger`` tensorboard, wandb, mlflow: :data:`LOGGERS`).
 * :class:`PopulationReport`: evaluation rows, selection records, figures and summary.
 * :class:`Selector`, :class:`SelectionRecord`: the protocol of the algorithms that select.
 * :func:`read_timeline`, :func:`timeline_summary`: a run's ``timeline.csv`` (every evaluated agent, its route,
@@ -20,6 +21,7 @@ from __future__ import annotations
 from ._config import PopulationConfig, config_from_dict, parse_config, require_positive, require_positive_ints
 from ._evaluation import Evaluation, evaluate_population, grade_rollout
 from ._factories import Population, make_critics, make_policy_nets, make_population
+from ._loggers import LOGGERS, RunLoggers
 from ._report import PopulationReport, kept_agents
 from ._run import RecipeRun, rng_state, seed_everything, set_rng_state
 from ._rundir import RunDirectory, atomic_write_bytes, truncate_rows
@@ -28,6 +30,7 @@ from ._threads import torch_threads, usable_cores
 from ._timeline import TIMELINE, read_timeline, timeline_summary
 
 __all__ = [
+    "LOGGERS",
     "TIMELINE",
     "Evaluation",
     "Population",
@@ -35,6 +38,7 @@ __all__ = [
     "PopulationReport",
     "RecipeRun",
     "RunDirectory",
+    "RunLoggers",
     "SelectionRecord",
     "Selector",
     "atomic_write_bytes",

@@ -12,10 +12,11 @@ import sys
 from collections.abc import Sequence
 from dataclasses import dataclass, fields
 from pathlib import Path
-from typing import Any, ClassVar, TypeVar
+from typing import Any, ClassVar, Literal, TypeVar
 
 from torchrl_htse._cores import affinity_cores
 from torchrl_htse._validation import check_positive, check_positive_int
+from torchrl_htse.experiment._loggers import logger_names
 from torchrl_htse.experiment._threads import MAX_DEFAULT_TRAIN_THREADS, usable_cores
 from torchrl_htse.population import PPO_DEFAULTS
 from torchrl_htse.tasks import Task, resolve_task
@@ -106,8 +107,12 @@ class PopulationConfig:
     """folder under which the run directory is created"""
     resume: Path | None = None
     """run directory to resume from its last checkpoint (its saved config is used)"""
+    logger: tuple[Literal["csv", "tensorboard", "wandb", "mlflow"], ...] = ("csv",)
+    """TorchRL loggers the run also logs to, one or more (--logger csv tensorboard): the CSV files in the run
+    directory are always written (csv); tensorboard, wandb and mlflow get the same metric names, the config as
+    hyperparameters and the figures (pip install "torchrl-htse[loggers]" for tensorboard and mlflow)"""
     wandb: bool = False
-    """also log to Weights & Biases"""
+    """also log to Weights & Biases: the same as --logger wandb, kept for older command lines"""
     wandb_mode: str = "offline"
     """wandb mode: offline (default, no network), online or disabled"""
     progress: bool = True
@@ -140,6 +145,7 @@ class PopulationConfig:
             )
         if self.ray is not None and (not isinstance(self.ray, str) or not self.ray):
             raise ValueError(f"ray must be None, 'local' or a Ray cluster address, got {self.ray!r}")
+        logger_names(self.logger)
         if self.wandb_mode not in ("offline", "online", "disabled"):
             raise ValueError(f"wandb_mode must be offline, online or disabled, got {self.wandb_mode!r}")
 
@@ -228,7 +234,7 @@ class PopulationConfig:
 
 
 def config_from_dict(cls: type, values: dict) -> PopulationConfig:
-    """Rebuild a config saved as JSON (unknown keys are refused, paths restored)."""
+    """Rebuild a config saved as JSON (unknown keys are refused, paths and the logger tuple restored)."""
     names = {f.name: f for f in fields(cls)}
     unknown = set(values) - set(names)
     if unknown:
@@ -237,6 +243,8 @@ def config_from_dict(cls: type, values: dict) -> PopulationConfig:
     for key in ("runs", "resume"):
         if out.get(key) is not None:
             out[key] = Path(out[key])
+    if isinstance(out.get("logger"), list):  # a tuple in the config, a list in JSON
+        out["logger"] = tuple(out["logger"])
     return cls(**out)
 
 

@@ -1,4 +1,4 @@
-"""A recipe run: run directory, CSV (and optional wandb) logging, progress bar, checkpoints and resume."""
+"""A recipe run: run directory, CSV and TorchRL-logger logging, progress bar, checkpoints and resume."""
 
 from __future__ import annotations
 
@@ -6,6 +6,7 @@ import dataclasses
 import os
 import random
 import time
+import warnings
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -18,6 +19,7 @@ from tqdm import tqdm
 from torchrl_htse._cores import THREADS_ENV, CoreShare
 
 from ._config import PopulationConfig, config_from_dict
+from ._loggers import RunLoggers, logger_names, require_packages
 from ._rundir import RunDirectory, read_json, truncate_rows
 from ._threads import torch_threads
 
@@ -50,8 +52,11 @@ class RecipeRun:
       other flags are ignored, so the resumed run is the same run) and :meth:`resume_state` returns its
       last checkpoint; CSV rows (metrics, evaluations, selections) logged after that checkpoint are
       dropped, so curves do not repeat;
-    * :meth:`log` appends to ``metrics.csv`` (training) or ``eval.csv`` (evaluations), and to wandb with
-      ``cfg.wandb`` (offline unless ``cfg.wandb_mode`` says otherwise);
+    * :meth:`log` appends to ``metrics.csv`` (training) or ``eval.csv`` (evaluations), and sends the same
+      scalars, under the CSV's column names, to the TorchRL loggers ``cfg.logger`` names (``tensorboard``,
+      ``wandb``, ``mlflow``; ``cfg.wandb`` is ``--logger wandb``), which also get the config as hyperparameters
+      and, at :meth:`close`, the figures written through :meth:`figure_path` (:class:`RunLoggers`); a backend
+      whose package is missing fails before the run directory is made, saying what to ``pip install``;
     * :meth:`save` writes the checkpoint atomically, with its hash; :meth:`restore` also writes one at the
       start of the population stage, so that a run killed anywhere resumes exactly;
     * :meth:`timed` adds a block's wall time to :attr:`seconds` (collection is timed by :meth:`iterations`),
@@ -79,14 +84,23 @@ class RecipeRun:
             saved["threads"] = cfg.threads  # the machine's, not the run's: a resume elsewhere takes its own
             cfg = config_from_dict(type(cfg), saved)
             cfg.validate()
+            require_packages(logger_names(cfg.logger, wandb=cfg.wandb))
             self.dir = RunDirectory(path.parent, path.name, exact_name=True)
         else:
             cfg.validate()  # before anything is written: a rejected config leaves no run directory
+            require_packages(logger_names(cfg.logger, wandb=cfg.wandb))  # nor does a missing logger package
             self.dir = RunDirectory(cfg.runs, f"{name}_{cfg.task.slug}")
             self.dir.write_config(dataclasses.replace(cfg))
         self.cfg = cfg
         self.name = name
-        self._wandb = None
+        #: the run's TorchRL loggers (``loggers.loggers["tensorboard"]`` etc., for what the run does not log itself)
+        self.loggers = RunLoggers(
+            logger_names(cfg.logger, wandb=cfg.wandb),
+            self.path,
+            read_json(self.path / "config.json"),
+            wandb_mode=cfg.wandb_mode,
+        )
+        self._figures: dict[str, Path] = {}  # handed out by figure_path: logged as images at close
         self._bar: tqdm | None = None
         self.stage = "setup"  #: the stage running now (the progress bar's name), for error messages
         self.step = 0  #: the last iteration (or step) logged
@@ -107,7 +121,7 @@ class RecipeRun:
         return self
 
     def __exit__(self, kind, error, traceback) -> None:
-        self.close()
+        self.close(failed=error is not None)
         if error is not None and hasattr(error, "add_note") and not isinstance(error, KeyboardInterrupt):
             last = self.checkpoints_note()
             error.add_note(f"run {self.path}: stopped in stage '{self.stage}' after step {self.step}; {last}")
@@ -160,34 +174,19 @@ class RecipeRun:
 
     # -- logging -------------------------------------------------------------------------------------
     def log(self, iteration: int, metrics: dict[str, float], *, file: str = "metrics.csv") -> None:
-        """One CSV row (``iteration`` first) and, with wandb, the same scalars at step ``iteration``."""
-        row = {"iteration": iteration, **{k: float(v) for k, v in metrics.items()}}
-        self.dir.log(row, file=file)
+        """One CSV row (``iteration`` first) and the same scalars at step ``iteration`` in every TorchRL logger."""
+        values = {k: float(v) for k, v in metrics.items()}
+        self.dir.log({"iteration": iteration, **values}, file=file)
         self.step = iteration
-        if self.cfg.wandb:
-            self._wandb_run().log(metrics, step=iteration)
-
-    def _wandb_run(self):
-        if self._wandb is None:
-            import wandb
-
-            os.environ.setdefault("WANDB_SILENT", "true")
-            self._wandb = wandb.init(
-                project="torchrl_htse",
-                name=self.path.name,
-                dir=str(self.path),
-                mode=self.cfg.wandb_mode,
-                config=read_json(self.path / "config.json"),
-                resume="allow",
-                id=self.path.name.replace(".", "-"),
-            )
-        return self._wandb
+        self.loggers.log(values, step=iteration)
 
     def write_json(self, name: str, payload: Any) -> Path:
         return self.dir.write_json(name, payload)
 
     def figure_path(self, name: str) -> Path:
-        return self.dir.figure_path(name)
+        """Where the figure ``name`` goes (``figures/name``); the loggers that take images get it at :meth:`close`."""
+        path = self._figures[name] = self.dir.figure_path(name)
+        return path
 
     def checkpoint(self, iteration: int, *, force: bool = False, **parts: Any) -> Path | None:
         """Save ``parts`` (objects with ``state_dict``) when ``iteration`` is due, or with ``force``."""
@@ -278,7 +277,9 @@ class RecipeRun:
             "total": round(time.perf_counter() - self.started, 2),
         }
 
-    def close(self) -> None:
+    def close(self, *, failed: bool = False) -> None:
+        """Log the figures written (at the last step logged) and close the loggers (``failed``: the run stopped on
+        an error); give the process its thread cap back."""
         if self.cfg.threads is not None:  # the process's own cap again
             if self._threads_before is None:
                 os.environ.pop(THREADS_ENV, None)
@@ -286,6 +287,13 @@ class RecipeRun:
                 os.environ[THREADS_ENV] = self._threads_before
         if self._bar is not None:
             self._bar.close()
-        if self._wandb is not None:
-            self._wandb.finish()
-            self._wandb = None
+        for path in self._figures.values():
+            if path.suffix.lower() in (".png", ".jpg", ".jpeg") and path.exists():
+                try:
+                    self.loggers.log_figure(path, step=self.step)
+                except Exception as error:  # a dashboard's copy is not worth the run's end: the file is kept
+                    warnings.warn(
+                        f"{path} was not logged to {list(self.loggers.loggers)}: {error!r}", stacklevel=2
+                    )
+        self._figures.clear()
+        self.loggers.close(failed=failed)
