@@ -1,4 +1,5 @@
-"""PopulationPPO, PopulationAdam and per-agent clipping: equivalence to N learners, independence."""
+"""PopulationPPO: the vectorised update equals N separate ClipPPOLoss learners, agents stay independent,
+checkpoints resume identically, and bad input fails early."""
 
 from __future__ import annotations
 
@@ -7,36 +8,20 @@ import dataclasses
 
 import pytest
 import torch
-from helpers import collect_point_batch
+from helpers import collect_point_batch, make_critic, make_net
 from tensordict import TensorDict
-from tensordict.nn import NormalParamExtractor, TensorDictModule
-from torch import nn
+from tensordict.nn import TensorDictModule
 from torchrl.envs import RewardSum, TransformedEnv
-from torchrl.modules import ProbabilisticActor, TanhNormal, ValueOperator
+from torchrl.modules import ProbabilisticActor, TanhNormal
 from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
 
 from torchrl_htse.collectors import PopulationCollector
 from torchrl_htse.envs import POINT_LAYOUT, NavigationEnv, PointEnv
 from torchrl_htse.modules import PopulationModule, make_population_actor, tanh_normal_kwargs
-from torchrl_htse.population import (
-    PopulationAdam,
-    PopulationPPO,
-    clip_grad_norm_per_agent,
-    episode_returns,
-    rollout_returns,
-)
+from torchrl_htse.population import PopulationPPO, rollout_returns
 
 N, E, T = 3, 4, 32
-
-
-def make_net() -> TensorDictModule:
-    mlp = nn.Sequential(nn.Linear(6, 16), nn.Tanh(), nn.Linear(16, 4), NormalParamExtractor())
-    return TensorDictModule(mlp, ["observation"], ["loc", "scale"])
-
-
-def make_critic() -> ValueOperator:
-    return ValueOperator(nn.Sequential(nn.Linear(6, 16), nn.Tanh(), nn.Linear(16, 1)), ["observation"])
 
 
 def make_agents(num_agents: int = N, seed: int = 0):
@@ -60,55 +45,6 @@ def single_actor(net: TensorDictModule) -> ProbabilisticActor:
         net, ["loc", "scale"], spec=spec, distribution_class=TanhNormal,
         distribution_kwargs=tanh_normal_kwargs(spec.space.low, spec.space.high), return_log_prob=True,
     )  # fmt: skip
-
-
-# --- optimiser pieces ----------------------------------------------------------------------------
-def test_population_adam_matches_one_adam_per_agent_and_resets_one_agent():
-    torch.manual_seed(0)
-    stacked = nn.Parameter(torch.randn(N, 5, 2))
-    singles = [nn.Parameter(stacked.data[i].clone()) for i in range(N)]
-    opt = PopulationAdam([stacked], N, lr=0.05)
-    adams = [torch.optim.Adam([p], lr=0.05) for p in singles]
-    grads = torch.randn(8, N, 5, 2)
-    for k, g in enumerate(grads):
-        if k == 4:  # agent 1 is mutated: fresh optimiser state for it only
-            opt.reset_agent(1)
-            adams[1] = torch.optim.Adam([singles[1]], lr=0.05)
-        stacked.grad = g.clone()
-        opt.step()
-        for i in range(N):
-            singles[i].grad = g[i].clone()
-            adams[i].step()
-    for i in range(N):
-        torch.testing.assert_close(stacked.data[i], singles[i].data)
-    assert opt.agent_steps(stacked).tolist() == [8, 4, 8]
-
-
-def test_population_adam_rejects_unstacked_parameters():
-    with pytest.raises(ValueError, match="leading agent dimension"):
-        PopulationAdam([nn.Parameter(torch.zeros(N + 1, 2))], N)
-    with pytest.raises(ValueError, match="agent"):
-        PopulationAdam([nn.Parameter(torch.zeros(N, 2))], N).reset_agent(N)
-
-
-def test_clip_grad_norm_per_agent_matches_torch_per_agent():
-    torch.manual_seed(0)
-    params = [torch.randn(N, 4, 3, requires_grad=True), torch.randn(N, 3, requires_grad=True)]
-    for p in params:
-        p.grad = torch.randn_like(p) * torch.tensor([0.01, 1.0, 10.0]).view(N, *([1] * (p.dim() - 1)))
-    expected = []
-    for i in range(N):
-        slices = [p.grad[i].clone().requires_grad_() for p in params]
-        copies = [torch.zeros_like(s, requires_grad=True) for s in slices]
-        for c, s in zip(copies, slices):
-            c.grad = s.detach().clone()
-        torch.nn.utils.clip_grad_norm_(copies, 0.5)
-        expected.append([c.grad for c in copies])
-    norms = clip_grad_norm_per_agent(params, 0.5, N)
-    assert norms.shape == (N,) and norms[0] < 0.5 < norms[2]
-    for i in range(N):
-        for p, ref in zip(params, expected[i]):
-            torch.testing.assert_close(p.grad[i], ref)
 
 
 # --- the update ----------------------------------------------------------------------------------
@@ -302,14 +238,18 @@ def test_bad_input_fails_early(batch):
         PopulationPPO(make_net(), critic)
 
 
-def test_episode_returns_use_reward_sum_when_present():
-    env = TransformedEnv(PointEnv((2, 3), seed=0), RewardSum())
-    rollout = env.rollout(250, break_when_any_done=False)  # one full 200-step episode per env
-    returns = episode_returns(rollout)
-    ref = rollout["next", "reward"][..., :200, :].sum(dim=(-2, -1)).mean(-1)
-    torch.testing.assert_close(returns, ref)
-    # without RewardSum only the (incomplete) first episode exists: no finished whole episode
-    assert torch.isnan(episode_returns(rollout.exclude(("next", "episode_reward")))).all()
+def test_extra_loss_that_is_not_a_scalar_fails_early(batch):
+    actor, critic, _, _ = make_agents()
+    ppo = PopulationPPO(actor, critic, num_epochs=1, extra_loss=lambda td: torch.zeros(3))
+    with pytest.raises(ValueError, match="extra_loss"):
+        ppo.update(batch.clone())
+    with pytest.raises(ValueError, match="extra_loss"):
+        PopulationPPO(actor, critic, extra_loss=3.0)
+    clash = PopulationPPO(
+        actor, critic, num_epochs=1, extra_loss=lambda td: TensorDict(loss_critic=torch.zeros(()))
+    )
+    with pytest.raises(ValueError, match="loss_critic"):
+        clash.update(batch.clone())
 
 
 # --- learning ------------------------------------------------------------------------------------

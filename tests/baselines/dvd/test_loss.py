@@ -1,4 +1,5 @@
-"""DvD-PPO pieces: the log-det diversity loss, its coupling of the agents in PopulationPPO, the lambda bandit."""
+"""DvD-PPO's diversity term: the kernel and its log det, DvDLoss, and how it couples the agents in
+PopulationPPO."""
 
 from __future__ import annotations
 
@@ -7,13 +8,13 @@ import math
 
 import pytest
 import torch
-from helpers import collect_point_batch
+from helpers import collect_point_batch, make_net
 from tensordict import TensorDict
-from tensordict.nn import NormalParamExtractor, TensorDictModule
+from tensordict.nn import TensorDictModule
 from torch import nn
 from torchrl.modules import ValueOperator
 
-from torchrl_htse.baselines.dvd import DvDBandit, DvDLoss, dvd_kernel, dvd_log_det
+from torchrl_htse.baselines.dvd import DvDLoss, dvd_kernel, dvd_log_det
 from torchrl_htse.envs import PointEnv
 from torchrl_htse.modules import LOC_BOUND, PopulationModule, make_population_actor
 from torchrl_htse.population import PopulationPPO
@@ -38,11 +39,6 @@ def linear_policies(weights: list[float]) -> PopulationModule:
             layer.weight.fill_(w)
         nets.append(TensorDictModule(layer, ["observation"], ["action"]))
     return PopulationModule(nets)
-
-
-def make_net() -> TensorDictModule:
-    mlp = nn.Sequential(nn.Linear(6, 16), nn.Tanh(), nn.Linear(16, 4), NormalParamExtractor())
-    return TensorDictModule(mlp, ["observation"], ["loc", "scale"])
 
 
 def make_agents(num_agents: int = N, seed: int = 0):
@@ -214,77 +210,6 @@ def test_agents_are_coupled_only_through_the_diversity_term(batch):
     torch.manual_seed(5)
     moved = agent0_after(batch, None, perturb_agent1=True)[0]
     torch.testing.assert_close(base, moved, rtol=0, atol=0)  # without it, they do not
-
-
-def test_extra_loss_that_is_not_a_scalar_fails_early(batch):
-    actor, critic = make_agents()
-    ppo = PopulationPPO(actor, critic, num_epochs=1, extra_loss=lambda td: torch.zeros(3))
-    with pytest.raises(ValueError, match="extra_loss"):
-        ppo.update(batch.clone())
-    with pytest.raises(ValueError, match="extra_loss"):
-        PopulationPPO(actor, critic, extra_loss=3.0)
-    clash = PopulationPPO(
-        actor, critic, num_epochs=1, extra_loss=lambda td: TensorDict(loss_critic=torch.zeros(()))
-    )
-    with pytest.raises(ValueError, match="loss_critic"):
-        clash.update(batch.clone())
-
-
-# --- the lambda bandit -------------------------------------------------------------------------
-def test_bandit_feedback_is_improvement_over_the_lookback_window():
-    bandit = DvDBandit((0.0, 0.5), lookback=2, warmup=0, seed=0)
-    for score in [1.0, 2.0, 3.0, 3.0, 1.0, 4.0]:
-        bandit.sample()
-        bandit.update(score)
-    assert [f for _, _, f in bandit.history] == [None, None, 1.0, 0.5, 0.0, 1.0]
-
-
-def test_bandit_prefers_the_arm_that_improves_and_forgets_outside_its_window():
-    bandit = DvDBandit((0.0, 0.5), lookback=1, warmup=0, window=20, seed=1)
-    score = 0.0
-    for _ in range(60):  # arm 1 always improves the score, arm 0 never does
-        arm_value = bandit.sample()
-        score = score + 1.0 if arm_value == 0.5 else score - 1.0
-        bandit.update(score)
-    counts = [0, 0]
-    for _ in range(200):
-        bandit.sample()
-        counts[bandit.arm] += 1
-        bandit._pending = False  # draw without feedback
-    assert counts[1] > 180, counts
-    alpha_beta = bandit.posterior()
-    assert sum(a + b - 2 for a, b in alpha_beta) == 20  # only the last `window` feedbacks count
-
-
-def test_bandit_warmup_is_uniform_and_state_round_trips():
-    bandit = DvDBandit((0.0, 0.1, 0.5), warmup=30, seed=2)
-    seen = set()
-    for k in range(30):
-        seen.add(bandit.sample())
-        bandit.update(float(k % 7))
-    assert seen == {0.0, 0.1, 0.5}
-    state = bandit.state_dict()
-    copy = DvDBandit((0.0, 0.1, 0.5), warmup=30, seed=99)
-    copy.load_state_dict(state)
-    for k in range(10):
-        assert bandit.sample() == copy.sample()
-        bandit.update(float(k))
-        copy.update(float(k))
-    with pytest.raises(ValueError, match="arms"):
-        DvDBandit((0.0, 0.5)).load_state_dict(state)
-
-
-def test_bandit_bad_input_fails_early():
-    with pytest.raises(ValueError, match="arms"):
-        DvDBandit((0.5,))
-    with pytest.raises(ValueError, match="window"):
-        DvDBandit(window=0)
-    bandit = DvDBandit()
-    with pytest.raises(ValueError, match="sample"):
-        bandit.update(1.0)
-    bandit.sample()
-    with pytest.raises(ValueError, match="score"):
-        bandit.update(float("nan"))
 
 
 def test_dvd_update_spreads_the_population_and_reports_its_diagnostics(batch):
