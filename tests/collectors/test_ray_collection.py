@@ -7,10 +7,10 @@ import functools
 import json
 import subprocess
 import sys
-from pathlib import Path
 
 import pytest
 import torch
+from helpers import ROOT
 from tensordict.nn import NormalParamExtractor, TensorDictModule
 from torch import nn
 from torchrl.envs.utils import ExplorationType
@@ -23,7 +23,6 @@ from torchrl_htse.modules import make_population_actor
 # pytest-xdist (make test): one local Ray cluster at a time on the machine
 pytestmark = pytest.mark.xdist_group("ray")
 
-ROOT = Path(__file__).resolve().parents[1]
 N, E = 3, 2
 
 
