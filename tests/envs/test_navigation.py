@@ -1,48 +1,17 @@
-"""Tests of the POINT and MAZE environments (torchrl_htse.envs)."""
+"""NavigationEnv on POINT and MAZE: specs, reward, resets, truncation, seeding, walls, clipping, bad input,
+simulation state."""
 
 from __future__ import annotations
 
-import gymnasium as gym
 import numpy as np
 import pytest
 import torch
-from gymnasium.utils.env_checker import check_env as gym_check_env
 from tensordict import TensorDict
-from torchrl.envs import GymEnv, SerialEnv
 from torchrl.envs.utils import check_env_specs
 
-from torchrl_htse.envs import (
-    MAZE_LAYOUT,
-    MAZE_ROUTES,
-    POINT_LAYOUT,
-    POINT_ROUTES,
-    MazeEnv,
-    PointEnv,
-    maze_gaps,
-    waypoint_rollout,
-)
+from torchrl_htse.envs import MAZE_LAYOUT, POINT_LAYOUT, MazeEnv, PointEnv, waypoint_rollout
 
 ABOVE = [[-0.75, 0.7], [0.25, 0.7], [0.7, 0.0]]
-BELOW = [[-0.75, -0.7], [0.25, -0.7], [0.7, 0.0]]
-POINT_GREEDY = [list(POINT_LAYOUT.goal)]
-MAZE_GREEDY = [list(MAZE_LAYOUT.goal)]
-
-
-def maze_route(gap1: float, gap2: float, gap3: float) -> list[list[float]]:
-    """Waypoints through the given gap x-positions of the three MAZE walls."""
-    return [
-        [gap1, 0.8],
-        [gap1, 1.2],
-        [gap2, 1.8],
-        [gap2, 2.2],
-        [gap3, 2.8],
-        [gap3, 3.2],
-        list(MAZE_LAYOUT.goal),
-    ]
-
-
-def path_length(positions: torch.Tensor) -> torch.Tensor:
-    return positions.diff(dim=-2).norm(dim=-1).sum(-1)
 
 
 @pytest.mark.parametrize("env_cls", [PointEnv, MazeEnv])
@@ -128,89 +97,6 @@ def test_seeding_is_reproducible(env_cls):
     torch.testing.assert_close(env_cls(4, seed=5).reset()["position"], env_cls(4, seed=5).reset()["position"])
 
 
-def test_point_straight_at_goal_is_trapped():
-    env = PointEnv(8, seed=0)
-    td = waypoint_rollout(env, torch.tensor(POINT_GREEDY))
-    pos = td["next", "position"]
-    assert not td["next", "terminated"].any()
-    assert pos.shape[-2] == POINT_LAYOUT.max_steps
-    # stuck against the middle of the wall, in front of it
-    final = pos[:, -1]
-    assert (final[:, 0] < 0.0).all() and (final[:, 1].abs() < 0.5).all()
-    assert (env.route_class(pos) == POINT_ROUTES.index("did not pass")).all()
-
-
-def test_point_wall_is_deceptive():
-    """From the trapped spot, every step along the wall towards either end first lowers the reward."""
-    env = PointEnv(1, seed=0)
-    goal = torch.tensor(POINT_LAYOUT.goal)
-    along_wall = torch.stack([torch.full((11,), -0.06), torch.linspace(0.0, 0.6, 11)], -1)
-    reward = -(along_wall - goal).pow(2).sum(-1)
-    assert (reward.diff() < 0).all()
-    assert (env.route_class(along_wall[None]) == POINT_ROUTES.index("did not pass")).all()
-
-
-def test_point_routes_above_and_below_reach_goal_with_equal_length():
-    lengths = {}
-    for name, route in [("above", ABOVE), ("below", BELOW)]:
-        env = PointEnv(8, seed=0)
-        td = waypoint_rollout(env, torch.tensor(route))
-        assert td["next", "terminated"].any(-2).all(), f"route {name} must reach the goal"
-        pos = td["next", "position"]
-        assert (env.route_class(pos) == POINT_ROUTES.index(name)).all()
-        # the return of going round beats staying trapped
-        lengths[name] = path_length(pos).mean()
-    assert abs(lengths["above"] - lengths["below"]) / lengths["above"] < 0.05
-
-
-def test_point_going_round_beats_greedy_return():
-    env = PointEnv(8, seed=0)
-    greedy = waypoint_rollout(env, torch.tensor(POINT_GREEDY))["next", "reward"].sum((-2, -1))
-    env = PointEnv(8, seed=0)
-    td = waypoint_rollout(env, torch.tensor(ABOVE))
-    alive = (
-        ~td["next", "done"].cumsum(-2).bool() | td["next", "done"]
-    )  # steps up to and including the first done
-    round_trip = (td["next", "reward"] * alive).sum((-2, -1))
-    assert (round_trip > greedy).all()
-
-
-def test_maze_greed_stalls_at_second_wall():
-    env = MazeEnv(4, seed=0)
-    td = waypoint_rollout(env, torch.tensor(MAZE_GREEDY))
-    assert not td["next", "terminated"].any()
-    gaps = maze_gaps(td["next", "position"])
-    assert (gaps[:, 0] >= 0).all() and (gaps[:, 1] == -1).all()
-    final_y = td["next", "position"][:, -1, 1]
-    assert ((final_y > 1.0) & (final_y < 2.0)).all()
-
-
-@pytest.mark.parametrize(
-    ("route", "expected_gaps"),
-    [
-        (maze_route(0.0, 1.5, 0.6), [1, 1, 1]),
-        (maze_route(-1.2, -1.5, -0.6), [0, 0, 0]),
-        (maze_route(1.2, 1.5, -0.6), [2, 1, 0]),
-    ],
-)
-def test_maze_routes_reach_goal_and_are_classified(route, expected_gaps):
-    env = MazeEnv(3, seed=1)
-    td = waypoint_rollout(env, torch.tensor(route))
-    assert td["next", "terminated"].any(-2).all()
-    pos = td["next", "position"]
-    assert maze_gaps(pos).tolist() == [expected_gaps] * 3
-    names = {MAZE_ROUTES[c] for c in env.route_class(pos).tolist()}
-    assert len(names) == 1 and "not passed" not in next(iter(names))
-
-
-def test_route_classes_differ_between_routes():
-    env = MazeEnv(2, seed=0)
-    routes = torch.stack([torch.tensor(maze_route(0.0, 1.5, 0.6)), torch.tensor(maze_route(0.0, -1.5, 0.6))])
-    td = waypoint_rollout(env, routes)
-    classes = env.route_class(td["next", "position"])
-    assert classes[0] != classes[1]
-
-
 def test_walls_are_never_crossed():
     env = MazeEnv(64, seed=0)
     td = env.rollout(400, break_when_any_done=False)  # random actions
@@ -263,41 +149,6 @@ def test_malformed_action_is_refused():
     td["action"] = torch.zeros(3, 3)
     with pytest.raises((ValueError, RuntimeError), match="action"):
         env.step(td)
-
-
-def test_gymnasium_ids_pass_gymnasiums_checker():
-    for env_id in ["torchrl_htse/Point-v0", "torchrl_htse/Maze-v0"]:
-        env = gym.make(env_id)
-        gym_check_env(env.unwrapped, skip_render_check=True)
-        obs, info = env.reset(seed=0)
-        assert obs.shape == (6,) and info["position"].shape == (2,)
-
-
-def test_gymnasium_env_has_the_same_dynamics_as_the_batched_env():
-    """One source of truth: same seed and actions give the same trajectory in both."""
-    gym_env = gym.make("torchrl_htse/Point-v0")
-    obs, _ = gym_env.reset(seed=11)
-    env = PointEnv(1, seed=11)
-    td = env.reset()
-    np.testing.assert_allclose(obs, td["observation"][0].numpy(), atol=1e-6)
-    rng = np.random.default_rng(0)
-    for _ in range(30):
-        a = rng.uniform(-1, 1, size=2).astype(np.float32)
-        obs, reward, *_ = gym_env.step(a)
-        td["action"] = torch.from_numpy(a)[None]
-        td = env.step(td)
-        np.testing.assert_allclose(obs, td["next", "observation"][0].numpy(), atol=1e-6)
-        np.testing.assert_allclose(reward, td["next", "reward"].item(), rtol=1e-5)
-        td = td["next"]
-
-
-def test_gymnasium_id_in_torchrl_gymenv():
-    env = GymEnv("torchrl_htse/Point-v0")
-    check_env_specs(env)
-    serial = SerialEnv(2, lambda: GymEnv("torchrl_htse/Maze-v0"))
-    td = serial.rollout(5)
-    assert td["next", "observation"].shape == (2, 5, 6)
-    serial.close()
 
 
 def test_simulation_state_continues_mid_episode_and_refuses_another_batch():

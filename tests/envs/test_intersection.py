@@ -1,60 +1,31 @@
-"""Tests of the intersection task on SUMO (torchrl_htse.envs.IntersectionEnv).
+"""IntersectionEnv on SUMO: specs, observations, dynamics, reward, termination, independent copies,
+resets, seeding, bad input, parallel workers.
 
-libsumo runs one simulation per process, so every test closes its env (``with`` blocks), and an
-fixture (``sumo_is_released`` in conftest) checks that no simulation is left running after a test.
-"""
+libsumo runs one simulation per process, so every test closes its env (``with`` blocks), and a
+fixture (``sumo_is_released`` in conftest) checks that no simulation is left running after a test."""
 
 from __future__ import annotations
 
-import collections
 import functools
-import gc
-import importlib.util
-import subprocess
-import sys
 
 import libsumo
 import numpy as np
 import pytest
 import torch
+from helpers import constant, first_done, styles_of
 from torchrl.envs import ParallelEnv
 from torchrl.envs.utils import check_env_specs
 
-from torchrl_htse.envs import (
-    INTERSECTION_STYLES,
-    CrossingTraffic,
-    IntersectionEnv,
-    SumoSimulationError,
-    WaitDriver,
-    intersection_style_class,
-    plot_intersection_speeds,
-    plot_intersection_style,
-    scripted_rollout,
-)
-from torchrl_htse.envs._sumo_network import DEFAULT_NET_FILE, DEFAULT_ROUTE_FILE, IntersectionTemplate
+from torchrl_htse.envs import CrossingTraffic, IntersectionEnv, WaitDriver, scripted_rollout
+from torchrl_htse.envs._sumo_network import DEFAULT_ROUTE_FILE
 
 LATE = CrossingTraffic(cars=2, first_arrival=(6.5, 9.0))  # always safe to rush ahead of it
+
+
 NONE = CrossingTraffic(cars=0)
 
 
 pytestmark = pytest.mark.usefixtures("sumo_is_released")
-
-
-def constant(value: float):
-    def policy(td):
-        return td.set("action", torch.full(td["speed"].shape, value))
-
-    return policy
-
-
-def styles_of(td) -> collections.Counter:
-    return collections.Counter(
-        INTERSECTION_STYLES[c] for c in intersection_style_class(td).flatten().tolist()
-    )
-
-
-def first_done(td) -> torch.Tensor:
-    return td["next", "done"].squeeze(-1).float().argmax(-1)
 
 
 # -- specs and layout ---------------------------------------------------------------------------------------
@@ -99,17 +70,6 @@ def test_reset_state_and_observation_layout():
         vy = cars[:, :2, 3]
         assert torch.allclose(vy.abs(), torch.ones_like(vy))
         assert (torch.sign(vy) == -torch.sign(cars[:, :2, 1])).all(), "cars drive towards the junction"
-
-
-def test_crossing_car_arrives_on_time():
-    """A car drawn to arrive at t = 6 s crosses the ego's lane centre at step 60."""
-    traffic = CrossingTraffic(cars=1, first_arrival=(6.0, 6.0), directions="south")
-    with IntersectionEnv(1, traffic=traffic, seed=0) as env:
-        td = env.rollout(80, constant(-1.0))
-    car_y = td["next", "traffic_position"][0, :, 0, 1]  # index i holds the state after step i + 1
-    assert car_y[59].item() == pytest.approx(-1.6, abs=0.01)
-    assert car_y[58] > -1.6 > car_y[60]
-    assert (td["next", "traffic_position"][0, :, 0, 0] == -1.6).all()
 
 
 # -- dynamics, reward, termination ---------------------------------------------------------------------------
@@ -257,114 +217,6 @@ def test_same_seed_same_episodes_other_seed_other_traffic():
     torch.testing.assert_close(a["next", "observation"], d["next", "observation"])
 
 
-def test_traffic_is_random_per_episode():
-    with IntersectionEnv(32, seed=0) as env:
-        first = env.reset()["traffic_position"]
-        second = env.reset()["traffic_position"]
-    assert first[:, 0, 1].abs().std() > 10, "arrival times differ between copies"
-    assert (first - second).abs().amax((-2, -1)).min() > 0.1, "and between episodes"
-
-
-# -- driving styles ------------------------------------------------------------------------------------------
-def test_scripted_rush_is_classified_rush():
-    with IntersectionEnv(16, traffic=LATE, seed=0) as env:
-        td = scripted_rollout(env, "rush")
-    assert styles_of(td) == {"rush": 16}
-    assert td["next", "terminated"].any(-2).all() and not td["next", "collision"].any()
-
-
-def test_scripted_wait_is_classified_wait_and_never_collides():
-    with IntersectionEnv(32, traffic=CrossingTraffic(cars=2, first_arrival=(5.0, 9.0)), seed=0) as env:
-        td = scripted_rollout(env, "wait")
-    assert styles_of(td) == {"wait": 32}
-    assert not td["next", "collision"].any() and td["next", "terminated"].any(-2).all()
-    speed = td["next", "speed"].squeeze(-1)
-    assert (speed.amin(-1) < 0.5).all() and (speed.amax(-1) > 10).all(), "slows down, then accelerates"
-
-
-def test_blind_rush_collides_under_dense_traffic_and_waiting_does_not():
-    with IntersectionEnv(32, traffic=CrossingTraffic.dense(), seed=0) as env:
-        rush = scripted_rollout(env, "rush")
-        wait = scripted_rollout(env, "wait")
-    assert styles_of(rush) == {"collision": 32}
-    assert styles_of(wait) == {"wait": 32}
-
-
-def test_rushing_is_sometimes_safe_and_sometimes_not_in_default_traffic():
-    with IntersectionEnv(64, seed=0) as env:
-        td = scripted_rollout(env, "rush")
-    counts = styles_of(td)
-    assert 5 <= counts["collision"] <= 40 and counts["rush"] >= 10, counts
-
-
-def test_style_class_counts_only_the_first_episode_and_collision_first():
-    with IntersectionEnv(4, traffic=CrossingTraffic.dense(), seed=0) as env:
-        td = env.rollout(150, constant(1.0), break_when_any_done=False)  # auto-reset after the collision
-    assert (intersection_style_class(td) == INTERSECTION_STYLES.index("collision")).all()
-    assert (IntersectionEnv.style_class(td) == intersection_style_class(td)).all()
-    with IntersectionEnv(2, traffic=NONE, seed=0) as env:
-        td = env.rollout(40, constant(-1.0))
-    assert styles_of(td) == {"stall": 2}
-    with pytest.raises(ValueError, match="trajectories"):
-        intersection_style_class(td.exclude(("next", "traffic_position")))
-
-
-# -- robustness --------------------------------------------------------------------------------------------------
-def test_second_simulation_in_one_process_is_refused():
-    second = IntersectionEnv(3, seed=0)
-    try:
-        with IntersectionEnv(2, seed=0) as first:
-            first.reset()
-            with pytest.raises(SumoSimulationError, match=r"IntersectionEnv\(num_envs=2\) already runs one"):
-                second.reset()
-            assert first.started and not second.started
-            td = first.rollout(3)  # the first simulation is untouched
-            assert td.shape == (2, 3)
-        second.reset()  # free once the first is closed
-        assert second.started
-    finally:
-        second.close(raise_if_closed=False)
-
-
-def test_close_always_releases_sumo_and_can_restart():
-    env = IntersectionEnv(2, seed=0)
-    try:
-        env.close(raise_if_closed=False)  # never started
-        env.reset()
-        assert libsumo.isLoaded()
-        env.close()
-        assert not libsumo.isLoaded() and not env.started
-        env.close(raise_if_closed=False)  # twice is fine
-        td = env.reset()  # a closed env starts SUMO again on reset
-        assert td["position"].shape == (2, 2)
-    finally:
-        env.close(raise_if_closed=False)
-
-
-def test_an_env_dropped_without_close_does_not_block_the_next():
-    env = IntersectionEnv(2, seed=0)
-    env.reset()
-    del env
-    gc.collect()
-    with IntersectionEnv(3, seed=0) as other:
-        assert other.reset()["position"].shape == (3, 2)
-
-
-def test_sumo_error_names_the_simulation_state_and_close_still_releases():
-    env = IntersectionEnv(3, seed=0)
-    try:
-        td = env.rollout(5)[..., -1]["next"]
-        libsumo.vehicle.remove(env._ego_ids[1])  # pull the ego out behind the env's back
-        with pytest.raises(
-            SumoSimulationError,
-            match=r"while stepping \(simulation time 0.5 s, 3 intersections, episode steps 5-5 of 200.*ego1.* is not known",
-        ):
-            env.step(td.set("action", torch.zeros(3, 1)))
-    finally:
-        env.close(raise_if_closed=False)
-    assert not libsumo.isLoaded()
-
-
 def test_step_before_reset_is_refused():
     with IntersectionEnv(1, seed=0) as env:
         td = env.fake_tensordict().set("action", torch.zeros(1, 1))
@@ -401,29 +253,6 @@ def test_bad_arguments_name_the_argument(kwargs, argument):
         IntersectionEnv(**kwargs)
 
 
-@pytest.mark.parametrize(
-    ("kwargs", "field"),
-    [
-        ({"cars": -1}, "cars"),
-        ({"first_arrival": (5.0, 4.0)}, "first_arrival"),
-        ({"headway": (0.0, 1.0)}, "headway"),
-        ({"directions": "east"}, "directions"),
-    ],
-)
-def test_bad_traffic_names_the_field(kwargs, field):
-    with pytest.raises(ValueError, match=f"traffic.{field}"):
-        CrossingTraffic(**kwargs)
-
-
-def test_network_sumo_rejects_gives_a_clear_error(tmp_path):
-    routes = DEFAULT_ROUTE_FILE.read_text().replace('edges="WC CE"', 'edges="WC nowhere"')
-    (tmp_path / "bad.rou.xml").write_text(routes)
-    with IntersectionEnv(2, route_file=tmp_path / "bad.rou.xml", seed=0) as env:
-        with pytest.raises(SumoSimulationError, match=r"SUMO could not start.*nowhere"):
-            env.reset()
-        assert not libsumo.isLoaded() and not env.started
-
-
 def test_malformed_action_is_refused():
     with IntersectionEnv(3, seed=0) as env:
         td = env.reset().set("action", torch.zeros(3, 2))
@@ -432,26 +261,6 @@ def test_malformed_action_is_refused():
         td = env.reset().set("action", torch.tensor([[0.0], [float("nan")], [1.0]]))
         with pytest.raises(ValueError, match=r"action must be finite.*\[1\]"):
             env.step(td)
-
-
-# -- network files ---------------------------------------------------------------------------------------------
-def test_tiled_network_has_disjoint_copies():
-    template = IntersectionTemplate.read(DEFAULT_NET_FILE, DEFAULT_ROUTE_FILE)
-    net_xml, routes_xml, offsets = template.tile(5)
-    assert net_xml.count('type="priority"') == 5 and routes_xml.count("<route ") == 15
-    x0, y0, x1, y1 = template.bounds
-    gaps = np.abs(offsets[:, None] - offsets[None]) + np.eye(5)[..., None] * 1e9
-    assert ((gaps[..., 0] > x1 - x0) | (gaps[..., 1] > y1 - y0)).all(), "copies must not overlap"
-
-
-@pytest.mark.skipif(
-    importlib.util.find_spec("sumo") is None, reason="netconvert needs the eclipse-sumo dev extra"
-)
-def test_committed_network_is_what_netconvert_makes():
-    result = subprocess.run(
-        [sys.executable, "-m", "torchrl_htse.envs.sumo.regenerate", "--check"], capture_output=True, text=True
-    )
-    assert result.returncode == 0, result.stdout + result.stderr
 
 
 # -- parallel workers -----------------------------------------------------------------------------------------
@@ -467,24 +276,6 @@ def test_parallel_env_with_a_plain_callable():
         assert not torch.allclose(traffic[0], traffic[1]), "workers are seeded differently"
     finally:
         env.close()
-
-
-# -- figures ------------------------------------------------------------------------------------------------
-def test_figures_of_a_rollout():
-    with IntersectionEnv(3, traffic=CrossingTraffic(cars=2, first_arrival=(5.0, 9.0)), seed=0) as env:
-        td = scripted_rollout(env, "wait")
-    fig = plot_intersection_speeds(td)
-    ax = fig.axes[0]
-    assert [line.get_label() for line in ax.lines] == ["wait"] * 3
-    episode_end = first_done(td)
-    for line, end in zip(ax.lines, episode_end.tolist()):
-        assert len(line.get_xdata()) == end + 2, "reset state plus the steps up to the first done"
-    fig = plot_intersection_style(td[0])
-    assert fig._suptitle.get_text() == "wait"
-    distance_axes = fig.axes[1]
-    assert len(distance_axes.lines) == 1 + 2, "the ego and each crossing car"
-    with pytest.raises(ValueError, match="trajectory"):
-        plot_intersection_style(td)
 
 
 def test_step_after_close_says_closed():
