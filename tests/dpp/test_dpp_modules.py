@@ -4,11 +4,11 @@ composed, with a model, and refused inside an env."""
 from __future__ import annotations
 
 import importlib.util
-import pathlib
 import warnings
 
 import pytest
 import torch
+from helpers import ROOT
 from tensordict import TensorDict
 from tensordict.nn import TensorDictModule, TensorDictSequential
 from torchrl.data import LazyTensorStorage, ReplayBuffer
@@ -18,7 +18,7 @@ from torchrl.testing.mocking_classes import ContinuousActionVecMockEnv
 from torchrl_htse._keys import DPP_ORDER, DPP_SELECTED, EMBEDDING, QUALITY
 from torchrl_htse.dpp import DPPSelect, DPPSubsample, select
 
-EXAMPLE = pathlib.Path(__file__).resolve().parents[1] / "examples" / "dpp_replay_buffer.py"
+EXAMPLE = ROOT / "examples" / "dpp_replay_buffer.py"
 
 
 def candidates(n: int = 12, d: int = 4, *, seed: int = 0, batch: tuple[int, ...] = ()) -> TensorDict:
