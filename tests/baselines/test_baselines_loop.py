@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
+import pytest
 import torch
-from tensordict.nn import NormalParamExtractor, TensorDictModule
-from torch import nn
+from helpers import collect_point_batch, make_critic, make_net
+from tensordict import TensorDict
 from torchrl.envs import RewardSum, TransformedEnv
-from torchrl.modules import ValueOperator
 
 from torchrl_htse.baselines.dvd import DvDBandit, DvDLoss
 from torchrl_htse.baselines.qd import (
@@ -22,15 +22,6 @@ from torchrl_htse.modules import PopulationModule, make_population_actor
 from torchrl_htse.population import PopulationPPO, SharedCritic, rollout_returns
 
 N, E, T = 4, 4, 100  # POINT episodes last 200 steps: outcomes from the second batch on
-
-
-def make_net() -> TensorDictModule:
-    mlp = nn.Sequential(nn.Linear(6, 16), nn.Tanh(), nn.Linear(16, 4), NormalParamExtractor())
-    return TensorDictModule(mlp, ["observation"], ["loc", "scale"])
-
-
-def make_critic() -> ValueOperator:
-    return ValueOperator(nn.Sequential(nn.Linear(6, 16), nn.Tanh(), nn.Linear(16, 1)), ["observation"])
 
 
 def make_collector(actor, iterations: int) -> PopulationCollector:
@@ -90,3 +81,36 @@ def test_qd_ppo_iterations_with_pareto_selection():
     assert sorted(current) == sorted(selected.tolist())
     for slot, agent_id in enumerate(current):  # the population holds the selected agents' parameters
         torch.testing.assert_close(population.get_agent(slot), pool.get(agent_id).to(torch.float32))
+
+
+def make_agents(seed: int):
+    torch.manual_seed(seed)
+    nets = [make_net() for _ in range(N)]
+    critics = [make_critic() for _ in range(N)]
+    return make_population_actor(nets, PointEnv(1).action_spec_unbatched), critics
+
+
+@pytest.fixture(scope="module")
+def batch() -> TensorDict:
+    """One collected POINT batch [N, E, 32] (random initial policies)."""
+    actor, _ = make_agents(seed=11)
+    return collect_point_batch(actor, N, E, 32)
+
+
+def test_qd_iteration_with_novelty_reward_and_selection(batch):
+    """One QD-PPO iteration on hand-sized pieces: novelty reward for group 1, update, pool, selection."""
+    actor, critics = make_agents(seed=4)
+    critic = SharedCritic(critics[:2], groups=[0, 0, 1, 1])
+    ppo = PopulationPPO(actor, critic, num_epochs=1, minibatch_size=64)
+    archive, pool = OutcomeArchive(2, k=3), AgentPool()
+    data = batch.clone()
+    novelty = outcome_novelty_reward(data, archive)
+    assert len(archive) == int(data["next", "done"].sum())
+    diverse = (critic.groups == 1).view(-1, 1, 1, 1)
+    data["next", "reward"] = torch.where(diverse, novelty, data["next", "reward"])
+    stats = ppo.update(data)
+    assert torch.isfinite(stats["loss_critic"]).all()
+    population = ppo.actor_population
+    current = pool.add(population.params.data, torch.randn(N), torch.randn(N, 2))
+    selected = pool.select(N, archive)
+    assert replacement_slots(current.tolist(), selected.tolist()) == []  # nothing else seen yet

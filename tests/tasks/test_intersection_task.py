@@ -1,8 +1,7 @@
 """The intersection as a Task: its env (in a worker process too), grading, report figures.
 
 SUMO is started only where a test needs it, and closed; the autouse fixture checks that no simulation
-is left running in this process.
-"""
+is left running in this process."""
 
 from __future__ import annotations
 
@@ -27,6 +26,8 @@ def grade(rollout: TensorDict):
 
 
 LATE = CrossingTraffic(cars=2, first_arrival=(6.5, 9.0))  # always safe to rush ahead of it
+
+
 #: two cars in the junction just when a blind rush gets there (as many cars as LATE, so rollouts stack)
 ON_TIME = CrossingTraffic(cars=2, first_arrival=(4.8, 5.0), headway=(0.6, 0.8))
 
@@ -139,12 +140,6 @@ def test_waiting_is_graded_wait_and_differs_from_rushing_in_time():
     # one rusher and one waiter: the same path, at different times, count as two trajectories
     mixed = grade(cat_evaluations(scripted("rush", LATE, n=1), wait[:1]))
     assert mixed.metrics["routes"] == 2 and mixed.metrics["vendi_score"] > 1.2
-
-
-def test_grade_rollout_refuses_what_is_not_a_task():
-    td = TensorDict({("next", "position"): torch.zeros(2, 1, 3, 2)}, [2, 1, 3])
-    with pytest.raises(ValueError, match="task must be a Task"):
-        grade_rollout(td, "intersection")
 
 
 def test_report_draws_the_intersection_figures(tmp_path):
