@@ -4,11 +4,10 @@ from __future__ import annotations
 
 import importlib.util
 import json
-from pathlib import Path
 
 import pytest
+from helpers import ROOT
 
-ROOT = Path(__file__).resolve().parents[1]
 _spec = importlib.util.spec_from_file_location("selection_flow", ROOT / "benchmarks" / "selection_flow.py")
 selection_flow = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(selection_flow)

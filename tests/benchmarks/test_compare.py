@@ -10,7 +10,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
+from helpers import ROOT
 
 TINY = [
     "--num-agents", "4", "--envs-per-agent", "2", "--steps-per-iteration", "40", "--iterations", "2",

@@ -12,10 +12,10 @@ from pathlib import Path
 import matplotlib.pyplot as plt
 import numpy as np
 import pytest
+from helpers import ROOT
 
-ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
-from publish_runs import markdown_pages, publish, published, published_selections, strip  # noqa: E402
+from publish_runs import markdown_pages, publish, published, published_selections, strip
 
 #: what every method's run directory keeps (the figure aside)
 KEPT = {"config.json", "summary.json", "eval.csv", "timeline.csv", "selections.json", "selections.csv"}
