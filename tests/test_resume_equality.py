@@ -2,25 +2,14 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
-import sys
 from pathlib import Path
 
 import pytest
 import torch
+from helpers import load_recipe
 
 from torchrl_htse.experiment import RecipeRun
-
-ROOT = Path(__file__).resolve().parents[1]
-
-
-def _recipe(name: str):
-    spec = importlib.util.spec_from_file_location(f"recipe_{name}", ROOT / "recipes" / f"{name}.py")
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module  # dataclasses look their module up
-    spec.loader.exec_module(module)
-    return module
 
 
 class _Killed(RuntimeError):
@@ -45,7 +34,7 @@ def _final(run_dir: Path) -> tuple[dict, list[str]]:
 
 @pytest.mark.parametrize("name", ["htse_point", "dvd_ppo"])
 def test_killed_and_resumed_run_ends_like_an_unbroken_one(tmp_path, monkeypatch, name):
-    recipe = _recipe(name)
+    recipe = load_recipe(name)
     if name == "dvd_ppo":
         cfg = recipe.Config(
             num_agents=3, envs_per_agent=2, steps_per_iteration=30, iterations=6, eval_interval=2,
