@@ -16,6 +16,9 @@ if "PYTEST_XDIST_WORKER_COUNT" in os.environ and "OMP_NUM_THREADS" not in os.env
     _workers = int(os.environ["PYTEST_XDIST_WORKER_COUNT"])
     os.environ["OMP_NUM_THREADS"] = str(max(1, usable_cores() // _workers))
 
+import shutil
+from pathlib import Path
+
 import pytest
 import torch
 
@@ -51,3 +54,34 @@ def ray_address():
     context = ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
     yield context.address_info["gcs_address"]
     ray.shutdown()
+
+
+@pytest.fixture(scope="session")
+def tiny_dvd_run(tmp_path_factory) -> Path:
+    """A finished run directory of recipes/dvd_ppo.py on POINT with a tiny budget, made once (about 2 s): 3 agents,
+    2 iterations, an evaluation with kept agents at each, its checkpoints and ``zoo.pt``. Read it only; a test that
+    writes into a run takes ``dvd_run``."""
+    from helpers import load_recipe
+
+    recipe = load_recipe("dvd_ppo")
+    runs = tmp_path_factory.mktemp("tiny_dvd_run")
+    recipe.main(
+        recipe.Config(
+            num_agents=3,
+            envs_per_agent=1,
+            steps_per_iteration=20,
+            iterations=2,
+            eval_interval=1,
+            checkpoint_interval=1,
+            runs=runs,
+            progress=False,
+        )
+    )
+    (run,) = runs.iterdir()
+    return run
+
+
+@pytest.fixture
+def dvd_run(tiny_dvd_run, tmp_path) -> Path:
+    """A copy of ``tiny_dvd_run`` of the test's own, under ``tmp_path/runs``."""
+    return Path(shutil.copytree(tiny_dvd_run, tmp_path / "runs" / tiny_dvd_run.name))

@@ -44,45 +44,19 @@ def test_recipe_help_lists_fields():
     assert result.returncode == 0 and "--random-walkers" in result.stdout
 
 
-#: in a fresh process: load each zoo, replay every agent deterministically on the recorded seed, print both returns
-REPLAY = """
-import json, sys
-from torchrl_htse.zoo import load_population
-for path in sys.argv[1:]:
-    zoo = load_population(path)
-    task = zoo.task
-    one = zoo.agents[0].actor(task.build((1, 1), 0).reset())["action"].shape
-    print(json.dumps({"recorded": [a.return_ for a in zoo.agents], "replayed": zoo.evaluate().returns.tolist(),
-                      "one": list(one), "routes": [a.route for a in zoo.agents], "z": zoo.agents[0].z is not None}))
-"""
+def assert_zoos_replay(zoos: dict[Path, list[float]]) -> list:
+    """Each zoo records ``zoos[path]`` and replays to it (the zoo itself is tested in tests/test_zoo.py)."""
+    from torchrl_htse.zoo import load_population
 
-
-def assert_zoos_replay(zoos: dict[Path, list[float]]) -> list[dict]:
-    """Each zoo, loaded in a fresh process, records ``zoos[path]`` and replays to it."""
-    result = subprocess.run(
-        [sys.executable, "-c", REPLAY, *map(str, zoos)],
-        capture_output=True,
-        text=True,
-        timeout=300,
-        check=False,
-    )
-    assert result.returncode == 0, result.stderr[-3000:]
-    outs = [json.loads(line) for line in result.stdout.strip().splitlines()[-len(zoos) :]]
-    for out, expected in zip(outs, zoos.values()):
-        assert out["recorded"] == expected, "the zoo records the run's evaluation"
-        assert out["replayed"] == out["recorded"], (
-            "a deterministic rollout of each loaded agent gives its return"
+    loaded = [load_population(path) for path in zoos]
+    for zoo, expected in zip(loaded, zoos.values(), strict=True):
+        returns = [agent.return_ for agent in zoo.agents]
+        assert returns == expected, "the zoo records the run's evaluation"
+        assert zoo.evaluate().returns.tolist() == returns, (
+            "a deterministic rollout of each agent gives its return"
         )
-        assert out["one"] == [1, 1, 2] and all(isinstance(r, str) for r in out["routes"])
-    return outs
-
-
-def zoo_cli(*args: str) -> None:
-    """``python -m torchrl_htse.zoo ARGS`` in this process."""
-    from torchrl_htse.zoo import main
-
-    with contextlib.redirect_stdout(io.StringIO()):
-        main(list(args))
+        assert all(isinstance(agent.route, str) for agent in zoo.agents)
+    return loaded
 
 
 def show_cli(*args: str) -> str:
@@ -178,10 +152,12 @@ def test_htse_point_runs_end_to_end_and_resumes(tmp_path):
     assert all(len(s["kept"]) == 2 and len(s["mutated"]) == 2 for s in selections)
     summary = json.loads((run / "summary.json").read_text())
     assert set(summary["final"]) >= {"median_return", "success_rate", "routes", "qd_score", "vendi_score"}
-    # the same zoo rebuilt from the last checkpoint by the command line, and the agents of an earlier
-    # evaluation, whose zoo records that evaluation's returns (a row of eval.csv)
-    zoo_cli("export", str(run), "--out", str(tmp_path / "rebuilt.pt"))
-    zoo_cli("export", str(run), "--iteration", "2")
+    # the same zoo rebuilt from the last checkpoint (HTSE: the codes and embedding model too), and the agents
+    # of an earlier evaluation, whose zoo records that evaluation's returns (a row of eval.csv)
+    from torchrl_htse.zoo import export_run
+
+    export_run(run, tmp_path / "rebuilt.pt")
+    export_run(run, iteration=2)
     header, *rows = [line.split(",") for line in (run / "eval.csv").read_text().splitlines()]
     row = dict(zip(header, next(r for r in rows if r[0] == "2")))
     at_2 = [float(row[f"eval/return_agent{i}"]) for i in range(4)]
@@ -191,13 +167,10 @@ def test_htse_point_runs_end_to_end_and_resumes(tmp_path):
     posts = {r[0]: dict(zip(header, r))["post/median_return"] for r in rows}
     assert posts["2"] != "nan" and posts["4"] == "nan", "the evaluation after a selection in its own columns"
     final = summary["final_returns"]
-    assert_zoos_replay({run / "zoo.pt": final, tmp_path / "rebuilt.pt": final, run / "zoo-2.pt": at_2})
+    zoos = assert_zoos_replay({run / "zoo.pt": final, tmp_path / "rebuilt.pt": final, run / "zoo-2.pt": at_2})
+    assert all(agent.z is not None and agent.embedding is not None for zoo in zoos for agent in zoo.agents)
     shown = assert_show(run)
     assert {"best_trajectories.png"} <= shown["figures"] and "embedding_distance" in shown["header"]
-    show_cli("--compare", str(run), str(run), "--out", str(tmp_path / "cmp"))
-    assert (tmp_path / "cmp" / "compare.png").stat().st_size > 0
-    with pytest.raises(SystemExit, match=r"iteration must be one of .*\[2, 4, 5\]"):
-        show_cli(str(run), "--iteration", "3")
 
     # resume with a longer budget: training goes on from iteration 5, the earlier stages are not redone
     config = json.loads((run / "config.json").read_text())

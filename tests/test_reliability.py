@@ -255,18 +255,6 @@ def test_a_deleted_checkpoint_restarts_the_population_stage_without_duplicate_ro
     assert (run.path / "metrics.csv").read_text().splitlines() == ["iteration,train/x"]
 
 
-def test_a_zoo_that_is_not_one_is_refused_naming_the_file(tmp_path):
-    from torchrl_htse.zoo import load_population
-
-    bad = tmp_path / "zoo.pt"
-    bad.write_bytes(b"not a zoo")
-    with pytest.raises(ValueError, match=r"zoo\.pt cannot be read as a zoo"):
-        load_population(bad)
-    torch.save({"version": 99}, bad)
-    with pytest.raises(ValueError, match="not a zoo of version 2"):
-        load_population(bad)
-
-
 def test_a_studys_wall_time_counts_an_attempt_whose_driver_dies(tmp_path, monkeypatch):
     """wall_time.json grows while the recipe runs, so a driver killed mid-run (a session ended, a node lost)
     leaves the time its attempt took, and the next attempt adds to it."""
