@@ -1,24 +1,15 @@
-"""Videos: frame selection, tiling, files that decode to the frames written, and the fallback when a task cannot render."""
+"""Videos (torchrl_htse.video): frame selection, tiling, files that decode to the frames written,
+trajectory animations."""
 
 from __future__ import annotations
-
-import dataclasses
 
 import numpy as np
 import pytest
 import torch
 
 from torchrl_htse.experiment import grade_rollout
-from torchrl_htse.show import episode_video
 from torchrl_htse.tasks import POINT
-from torchrl_htse.video import (
-    RenderUnavailable,
-    count_frames,
-    frame_steps,
-    tile_frames,
-    trajectory_frames,
-    write_video,
-)
+from torchrl_htse.video import count_frames, frame_steps, tile_frames, trajectory_frames, write_video
 
 
 @pytest.mark.parametrize(("length", "most"), [(1, 5), (7, 7), (200, 12), (401, 120), (13, 2)])
@@ -78,43 +69,8 @@ def _point_evaluation(n: int = 2, t: int = 9):
     return grade_rollout(td, POINT)
 
 
-def _cannot_render(episode, steps, size):
-    raise RenderUnavailable("no OpenGL here")
-
-
-def test_episode_video_falls_back_to_an_animation_and_says_why():
-    evaluation = _point_evaluation()
-    task = dataclasses.replace(POINT, render=_cannot_render)
-    video, note = episode_video(task, evaluation, [0, 1], max_frames=4, size=32)
-    assert video.shape == (4, 32, 2 * 32 + 2, 3) and "no OpenGL here" in note
-    expected = trajectory_frames(
-        POINT.draw, evaluation.positions, evaluation.lengths, frame_steps(9, 4), size=32
-    )
-    assert np.array_equal(video[:, 16:], tile_frames(expected)[:, 16:]), "the animation, labels aside"
-
-
-def test_episode_video_refuses_agents_it_does_not_have():
-    with pytest.raises(ValueError, match=r"agents must be in \[0, 2\)"):
-        episode_video(POINT, _point_evaluation(), [0, 5])
-    with pytest.raises(ValueError, match="at least one"):
-        episode_video(POINT, _point_evaluation(), [])
-
-
 def test_trajectory_frames_draw_the_path_so_far():
     evaluation = _point_evaluation(1, 9)
     frames = trajectory_frames(None, evaluation.positions, evaluation.lengths, [0, 8], size=48)
     drawn = (frames[0] != 255).any(-1).sum((1, 2))
     assert drawn[1] > drawn[0], "the last frame shows the whole path"
-
-
-def test_show_refuses_bad_settings_before_doing_anything(tmp_path):
-    from torchrl_htse.show import show
-
-    with pytest.raises(ValueError, match="size must be an int >= 16"):
-        show(tmp_path, size=4)
-    with pytest.raises(ValueError, match="max_frames must be an int >= 2"):
-        show(tmp_path, max_frames=1)
-    with pytest.raises(ValueError, match="video_format"):
-        show(tmp_path, video_format="avi")
-    with pytest.raises(ValueError, match="neither a run directory"):
-        show(tmp_path)

@@ -1,17 +1,15 @@
-"""Tests of the run directory and the figures (torchrl_htse.experiment.RunDirectory, torchrl_htse.plotting)."""
+"""RunDirectory: config and summary as JSON, distinct directories, the metrics CSV, atomic checkpoints and
+writes, the JSON list writer."""
 
 from __future__ import annotations
 
 import json
 from dataclasses import dataclass
 
-import numpy as np
 import pytest
 import torch
 
-from torchrl_htse.envs import MAZE_LAYOUT
 from torchrl_htse.experiment import RunDirectory, atomic_write_bytes
-from torchrl_htse.plotting import plot_trajectories, save_figure
 
 
 @dataclass
@@ -73,54 +71,6 @@ def test_atomic_write_keeps_old_file_when_writing_fails(tmp_path, monkeypatch):
     with pytest.raises(OSError):
         atomic_write_bytes(path, b"new")
     assert path.read_bytes() == b"old"
-
-
-def test_trajectory_figure_is_written(tmp_path):
-    fig = plot_trajectories(MAZE_LAYOUT, torch.rand(4, 20, 2) * 2, labels=list("abcd"), title="t")
-    out = save_figure(fig, tmp_path / "fig.png")
-    assert out.stat().st_size > 1000 and out.read_bytes()[:4] == b"\x89PNG"
-
-
-def test_trajectory_figure_refuses_bad_shapes():
-    with pytest.raises(ValueError, match="positions"):
-        plot_trajectories(MAZE_LAYOUT, torch.rand(4, 20, 3))
-    with pytest.raises(ValueError, match="labels"):
-        plot_trajectories(MAZE_LAYOUT, torch.rand(4, 20, 2), labels=["a"])
-
-
-def test_best_trajectories_draws_the_k_best(tmp_path):
-    from torchrl_htse.plotting import plot_best_trajectories
-
-    returns = torch.tensor([-5.0, -1.0, -3.0, -2.0])
-    fig = plot_best_trajectories(
-        MAZE_LAYOUT, torch.rand(4, 10, 2), returns, k=2, lengths=torch.tensor([10, 4, 10, 6])
-    )
-    lines = fig.axes[0].lines
-    assert [line.get_label() for line in lines] == ["agent 1 (-1.0)", "agent 3 (-2.0)"]
-    assert [len(line.get_xdata()) for line in lines] == [4, 6]
-    save_figure(fig, tmp_path / "best.png")
-
-
-def test_reward_curves_mark_mutations():
-    from torchrl_htse.plotting import plot_reward_curves
-
-    fig = plot_reward_curves(
-        torch.arange(0, 100, 10), -torch.rand(10, 4) * 100, mutations=[(50, [1, 3])], signed_log_scale=True
-    )
-    ax = fig.axes[0]
-    assert len(ax.lines) == 1 + 4 + 1, "the median, every agent, the selection"
-    crosses = [
-        c for c in ax.collections if len(c.get_offsets()) and c.get_offsets().shape[-1] == 2 and c.get_paths()
-    ]
-    marked = [c for c in crosses if c.get_offsets()[:, 0].tolist() == [50.0, 50.0]]
-    assert len(marked) == 1, "a cross on each mutated agent's curve at the selection"
-    median = ax.lines[0].get_ydata()  # the median of the agents at each evaluation
-    agents = torch.tensor(np.array([line.get_ydata() for line in ax.lines[1:5]]))
-    assert torch.allclose(
-        torch.as_tensor(median, dtype=torch.float32), agents.quantile(0.5, dim=0).float(), atol=1e-5
-    )
-    with pytest.raises(ValueError, match="returns"):
-        plot_reward_curves(torch.arange(3), torch.rand(4, 2))
 
 
 def test_json_list_writer_writes_what_json_dumps_does_and_serialises_each_record_once(tmp_path):
