@@ -9,7 +9,7 @@ MAZE, 400) and N in {10, 20}, taking turns in every round:
 * distribution: the same, with the actor building the ``TanhNormal`` (twice per step: once for the
   action, once to re-score it), as before that path existed.
 
-Both write the same actions and log-probabilities to the bit (``tests/test_ppo_speed_reference.py``).
+Both write the same actions and log-probabilities to the bit (``tests/modules/test_tanh_normal.py``).
 Each figure is the best of ``--repeats`` timings after a warm-up. Prints a table and writes
 ``benchmarks/results/evaluation_speed.json``. Run: ``python benchmarks/evaluation_speed.py`` (about a minute).
 """

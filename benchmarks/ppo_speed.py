@@ -14,7 +14,7 @@ turns, each of the two updates runs on a copy of it:
   over time for all agents, per-agent advantage standardisation, the TanhNormal log-probability of
   the stored actions, the clipped objective and the value loss (no entropy term: the recipes train
   without one), per-agent gradient clipping and ``torch.optim.Adam(fused=True)`` over the stacked
-  parameters. ``tests/test_ppo_speed_reference.py`` checks that its gradients are ClipPPOLoss's.
+  parameters. ``tests/benchmarks/test_ppo_speed.py`` checks that its gradients are ClipPPOLoss's.
 
 The ratio is ours / reference (the goal: at most 1.5); "ms per step" is an update's time divided by
 its minibatch steps. Each figure is the best of ``--repeats`` timings after a warm-up, the two

@@ -1,6 +1,6 @@
 """Runs per hour of a small fixed study: one at a time, ``--jobs 2``, and on a local Ray cluster.
 
-The study is four tiny DvD-PPO runs on POINT (seeds 0-3, the budget of ``tests/test_compare.py``), each
+The study is four tiny DvD-PPO runs on POINT (seeds 0-3, the budget of ``tests/benchmarks/test_compare.py``), each
 in a fresh folder, run by :func:`torchrl_htse.study.run_study` on each backend; the Ray cluster
 (``num_cpus=2``, one CPU per run) is started for the measurement and its start-up is timed apart. The
 machinery's own cost per run is measured with empty runs (a script that does nothing): subprocess and
