@@ -15,7 +15,16 @@ from torchrl_htse.population import PopulationPPO, TrajectoryHold
 N, E = 4, 2
 
 
-def build(num_keep=2, theta=0.5, interval=3, seed=0, elitist=False, hold_coef=0.0, hold_success=False):
+def build(
+    num_keep=2,
+    theta=0.5,
+    interval=3,
+    seed=0,
+    elitist=False,
+    hold_coef=0.0,
+    hold_success=False,
+    hold_kept=True,
+):
     torch.manual_seed(seed)
     z_actor = ZConditionedActor(6, 2, num_cells=(32,), return_log_prob=True)
     vae = TrajectoryVAE.from_dims(6, hidden_size=8)
@@ -41,6 +50,7 @@ def build(num_keep=2, theta=0.5, interval=3, seed=0, elitist=False, hold_coef=0.
         elitist=elitist,
         hold=hold,
         hold_success=hold_success,
+        hold_kept=hold_kept,
     )
     return controller
 
@@ -358,3 +368,22 @@ def test_a_returning_elite_comes_back_with_its_own_anchor_and_the_hold_survives_
     torch.testing.assert_close(other.hold.actions, controller.hold.actions)
     controller.collector.shutdown()
     other.collector.shutdown()
+
+
+def test_without_hold_kept_a_selection_anchors_no_one_and_kept_agents_keep_their_hold():
+    from types import SimpleNamespace
+
+    controller = build(num_keep=2, hold_coef=1.0, hold_success=True, hold_kept=False)
+    controller.initialize()
+    rollout, _ = controller.evaluate()
+    controller.observe(2, SimpleNamespace(rollout=rollout, reached_goal=torch.ones(N, dtype=torch.bool)))
+    event = controller.select_and_mutate(iteration=3, rollout=rollout)
+    since = controller.hold.since.tolist()
+    assert all(since[i] == 2 for i in event.kept)  # held since the evaluation, not re-anchored at 3
+    assert all(since[i] == -1 for i in event.mutated)
+    fresh = build(num_keep=2, hold_coef=1.0, hold_kept=False)
+    fresh.initialize()
+    fresh.select_and_mutate(iteration=3)
+    assert fresh.hold.since.tolist() == [-1] * N
+    controller.collector.shutdown()
+    fresh.collector.shutdown()

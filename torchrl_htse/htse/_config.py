@@ -69,6 +69,9 @@ class HTSEConfig(PopulationConfig):
     hold_success: bool = True
     """with a hold: every evaluation between selections also anchors each agent at the task's goal to that
     episode (renewing the hold while it keeps succeeding); tasks without a success test ignore it"""
+    hold_kept: bool = True
+    """with a hold: every selection anchors the agents it keeps (off: only agents at the goal are held, by
+    ``hold_success``; selections then leave the kept agents free to explore)"""
     exploration_scale: float | None = 1.0
     """initial action-noise scale (pre-tanh) of every new agent: behaviour cloning fits the mean only;
     1.0 is the data policy's initial scale; None keeps the cloned head's"""
@@ -101,8 +104,9 @@ class HTSEConfig(PopulationConfig):
         check_non_negative("hold_coef", self.hold_coef)
         if self.hold_iterations is not None:
             require_positive_ints(self, "hold_iterations")
-        if not isinstance(self.hold_success, bool):
-            raise ValueError(f"hold_success must be a bool, got {self.hold_success!r}")
+        for name in ("hold_success", "hold_kept"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"{name} must be a bool, got {getattr(self, name)!r}")
         if self.final_recall and not self.elitist:
             raise ValueError(
                 "final_recall needs elitist = True (it recalls the agents the last selection kept), got elitist = False"

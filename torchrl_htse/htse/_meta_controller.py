@@ -240,6 +240,8 @@ class MetaController:
         elitist: the agents kept by the previous selection compete again, as they were then (see above).
         hold: holds kept agents near their selected episodes (see above); ``None``: no hold.
         hold_success: with a ``hold``, :meth:`observe` anchors agents at the goal too.
+        hold_kept: with a ``hold``, a selection anchors the agents it keeps (off: only :meth:`observe`'s
+            anchors, which kept and returning agents keep).
     """
 
     def __init__(
@@ -261,6 +263,7 @@ class MetaController:
         elitist: bool = False,
         hold: TrajectoryHold | None = None,
         hold_success: bool = False,
+        hold_kept: bool = True,
     ) -> None:
         n = collector.num_agents
         if ppo.num_agents != n:
@@ -276,8 +279,9 @@ class MetaController:
             raise ValueError(f"hold must be a TrajectoryHold or None, got {type(hold).__name__}")
         if hold is not None and hold.num_agents != n:
             raise ValueError(f"hold: holds {hold.num_agents} agents, the collector {n}; they must match")
-        if not isinstance(hold_success, bool):
-            raise ValueError(f"hold_success must be a bool, got {hold_success!r}")
+        for name, flag in (("hold_success", hold_success), ("hold_kept", hold_kept)):
+            if not isinstance(flag, bool):
+                raise ValueError(f"{name} must be a bool, got {flag!r}")
         if elitist and ppo.critic_population is None:
             raise ValueError("elitist: needs one critic per agent (a kept agent comes back with its critic)")
         self.z_actor = z_actor
@@ -297,6 +301,7 @@ class MetaController:
         self.elitist = elitist
         self.hold = hold
         self.hold_success = hold_success
+        self.hold_kept = hold_kept
         self.z = torch.zeros(n, z_actor.z_dim)
         self.events: list[SelectionEvent] = []
         self.kept: list[KeptAgent] = []  #: the agents the last selection kept (elitist selection only)
@@ -428,13 +433,13 @@ class MetaController:
         restored: dict[int, KeptAgent],
         mutated: list[int],
     ) -> None:
-        """The hold after a selection: kept agents on the episodes they were selected on, returning ones on
-        their own anchors, mutated ones released."""
+        """The hold after a selection: kept agents on the episodes they were selected on (``hold_kept``; else
+        they keep what they had), returning ones on their own anchors, mutated ones released."""
         episodes = rollout[:, 0] if rollout.batch_dims == 3 else rollout
         for agent in range(self.num_agents):
             if agent in restored:
                 self.hold.set_anchor(agent, restored[agent].anchor, iteration=iteration)
-            elif agent in kept:
+            elif agent in kept and self.hold_kept:
                 self.hold.anchor(agent, episodes[agent], iteration=iteration)
             elif agent in mutated:
                 self.hold.release(agent)

@@ -155,4 +155,5 @@ def make_meta_controller(
         elitist=cfg.elitist,
         hold=hold,
         hold_success=cfg.hold_success,
+        hold_kept=cfg.hold_kept,
     )
