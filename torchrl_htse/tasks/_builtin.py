@@ -117,7 +117,8 @@ POINT = navigation_task(
     POINT_ROUTES,
     defaults={
         "population": POINT_BUDGET,
-        "htse": POINT_HTSE_DEFAULTS,
+        # the hold on kept agents, picked on the tuning seeds: benchmarks/results/tuning_hold_point/
+        "htse": {**POINT_HTSE_DEFAULTS, "hold_coef": 10.0},
         # picked by equal tuning: benchmarks/results/tuning_point/
         "dvd": {"gae_lambda": 1.0},
         "qd": {"gae_lambda": 1.0},
