@@ -145,6 +145,9 @@ MAZE = navigation_task(
             "elitist": True,  # a found route that training loses comes back at the next selection
             # ... and after the last iteration, which no selection follows
             "final_recall": True,
+            # the hold on agents at the goal only, picked on the tuning seeds: benchmarks/results/tuning_hold_maze/
+            "hold_coef": 10.0,
+            "hold_kept": False,
         },
         # picked by equal tuning (benchmarks/results/tuning_maze/); QD-PPO's 0.95 is PPO's default, written
         # out so that the recipe keeps running the pick
