@@ -17,6 +17,8 @@ from torchrl.modules import ValueOperator
 
 from torchrl_htse.collectors import PopulationCollector
 from torchrl_htse.envs import INTERSECTION_STYLES, PointEnv, intersection_style_class
+from torchrl_htse.experiment import Evaluation, grade_rollout
+from torchrl_htse.tasks import POINT
 
 #: the repository root (recipes/, benchmarks/, examples/, docs/)
 ROOT = Path(__file__).resolve().parents[1]
@@ -202,3 +204,20 @@ def styles_of(td) -> collections.Counter:
 def first_done(td) -> torch.Tensor:
     """The step of each copy's first done."""
     return td["next", "done"].squeeze(-1).float().argmax(-1)
+
+
+def point_evaluation(n: int = 2, t: int = 9) -> Evaluation:
+    """A graded POINT evaluation of ``n`` agents on straight ``t``-step paths (the second one mirrored)."""
+    xy = torch.linspace(-0.9, 0.9, t)
+    position = torch.stack([xy, 0.5 * torch.ones(t)], -1).expand(n, 1, t, 2).clone()
+    position[1:] *= -1
+    td = TensorDict(
+        {
+            ("next", "reward"): -torch.ones(n, 1, t, 1),
+            ("next", "position"): position,
+            ("next", "terminated"): torch.zeros(n, 1, t, 1, dtype=torch.bool),
+            ("collector", "mask"): torch.ones(n, 1, t, dtype=torch.bool),
+        },
+        [n, 1, t],
+    )
+    return grade_rollout(td, POINT)

@@ -14,9 +14,9 @@ import imageio.v3 as iio
 import numpy as np
 import pytest
 import torch
-from helpers import eval_returns
+from helpers import eval_returns, point_evaluation
 
-from torchrl_htse.experiment import TIMELINE, grade_rollout, read_timeline, timeline_summary
+from torchrl_htse.experiment import TIMELINE, read_timeline, timeline_summary
 from torchrl_htse.experiment._timeline import format_changes
 from torchrl_htse.show import (
     agent_table,
@@ -33,24 +33,7 @@ from torchrl_htse.tasks import POINT
 from torchrl_htse.video import RenderUnavailable, count_frames, frame_steps, tile_frames, trajectory_frames
 from torchrl_htse.zoo import load_population
 
-
 # -- episode videos -------------------------------------------------------------------------------------------
-def _point_evaluation(n: int = 2, t: int = 9):
-    from tensordict import TensorDict
-
-    xy = torch.linspace(-0.9, 0.9, t)
-    position = torch.stack([xy, 0.5 * torch.ones(t)], -1).expand(n, 1, t, 2).clone()
-    position[1:] *= -1
-    td = TensorDict(
-        {
-            ("next", "reward"): -torch.ones(n, 1, t, 1),
-            ("next", "position"): position,
-            ("next", "terminated"): torch.zeros(n, 1, t, 1, dtype=torch.bool),
-            ("collector", "mask"): torch.ones(n, 1, t, dtype=torch.bool),
-        },
-        [n, 1, t],
-    )
-    return grade_rollout(td, POINT)
 
 
 def _cannot_render(episode, steps, size):
@@ -58,7 +41,7 @@ def _cannot_render(episode, steps, size):
 
 
 def test_episode_video_falls_back_to_an_animation_and_says_why():
-    evaluation = _point_evaluation()
+    evaluation = point_evaluation()
     task = dataclasses.replace(POINT, render=_cannot_render)
     video, note = episode_video(task, evaluation, [0, 1], max_frames=4, size=32)
     assert video.shape == (4, 32, 2 * 32 + 2, 3) and "no OpenGL here" in note
@@ -70,9 +53,9 @@ def test_episode_video_falls_back_to_an_animation_and_says_why():
 
 def test_episode_video_refuses_agents_it_does_not_have():
     with pytest.raises(ValueError, match=r"agents must be in \[0, 2\)"):
-        episode_video(POINT, _point_evaluation(), [0, 5])
+        episode_video(POINT, point_evaluation(), [0, 5])
     with pytest.raises(ValueError, match="at least one"):
-        episode_video(POINT, _point_evaluation(), [])
+        episode_video(POINT, point_evaluation(), [])
 
 
 def test_show_refuses_bad_settings_before_doing_anything(tmp_path):

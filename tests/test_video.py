@@ -5,10 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-import torch
+from helpers import point_evaluation
 
-from torchrl_htse.experiment import grade_rollout
-from torchrl_htse.tasks import POINT
 from torchrl_htse.video import count_frames, frame_steps, tile_frames, trajectory_frames, write_video
 
 
@@ -51,26 +49,8 @@ def test_write_video_writes_a_gif_of_every_frame(tmp_path):
         write_video(frames[0], tmp_path / "w.gif")
 
 
-def _point_evaluation(n: int = 2, t: int = 9):
-    from tensordict import TensorDict
-
-    xy = torch.linspace(-0.9, 0.9, t)
-    position = torch.stack([xy, 0.5 * torch.ones(t)], -1).expand(n, 1, t, 2).clone()
-    position[1:] *= -1
-    td = TensorDict(
-        {
-            ("next", "reward"): -torch.ones(n, 1, t, 1),
-            ("next", "position"): position,
-            ("next", "terminated"): torch.zeros(n, 1, t, 1, dtype=torch.bool),
-            ("collector", "mask"): torch.ones(n, 1, t, dtype=torch.bool),
-        },
-        [n, 1, t],
-    )
-    return grade_rollout(td, POINT)
-
-
 def test_trajectory_frames_draw_the_path_so_far():
-    evaluation = _point_evaluation(1, 9)
+    evaluation = point_evaluation(1, 9)
     frames = trajectory_frames(None, evaluation.positions, evaluation.lengths, [0, 8], size=48)
     drawn = (frames[0] != 255).any(-1).sum((1, 2))
     assert drawn[1] > drawn[0], "the last frame shows the whole path"
