@@ -18,6 +18,7 @@ from torchrl.modules import ValueOperator
 from torchrl_htse.collectors import PopulationCollector
 from torchrl_htse.envs import INTERSECTION_STYLES, PointEnv, intersection_style_class
 from torchrl_htse.experiment import Evaluation, grade_rollout
+from torchrl_htse.modules import make_population_actor
 from torchrl_htse.tasks import POINT
 
 #: the repository root (recipes/, benchmarks/, examples/, docs/)
@@ -221,3 +222,19 @@ def point_evaluation(n: int = 2, t: int = 9) -> Evaluation:
         [n, 1, t],
     )
     return grade_rollout(td, POINT)
+
+
+def make_point_agents(num_agents: int, seed: int):
+    """``num_agents`` POINT actors as one population actor, and their critics, from ``seed``."""
+    torch.manual_seed(seed)
+    nets = [make_net() for _ in range(num_agents)]
+    critics = [make_critic() for _ in range(num_agents)]
+    return make_population_actor(nets, PointEnv(1).action_spec_unbatched), critics
+
+
+def point_batch_with_gae(ppo, num_agents: int, envs: int, steps: int) -> TensorDict:
+    """A POINT batch collected by ``ppo``'s actor, with its GAE entries."""
+    data = collect_point_batch(ppo.actor, num_agents, envs, steps)
+    with torch.no_grad():
+        ppo.advantage_module(data)
+    return data

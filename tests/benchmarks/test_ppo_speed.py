@@ -8,7 +8,7 @@ import sys
 
 import pytest
 import torch
-from helpers import ROOT, clip_ppo_grads, collect_point_batch, grads, make_recipe_ppo
+from helpers import ROOT, clip_ppo_grads, grads, make_recipe_ppo, point_batch_with_gae
 from tensordict import TensorDict
 
 sys.path.insert(0, str(ROOT / "benchmarks"))  # ppo_speed imports its sibling _results
@@ -29,11 +29,7 @@ N, E, T, B = 3, 4, 32, 64
 @pytest.fixture(scope="module")
 def batch() -> TensorDict:
     """One collected POINT batch [N, E, T] with GAE entries (random initial policies)."""
-    ppo = make_recipe_ppo(seed=7)
-    data = collect_point_batch(ppo.actor, N, E, T)
-    with torch.no_grad():
-        ppo.advantage_module(data)
-    return data
+    return point_batch_with_gae(make_recipe_ppo(seed=7), N, E, T)
 
 
 def test_reference_gae_and_gradients_equal_clip_ppo_loss(batch):

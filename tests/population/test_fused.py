@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import pytest
 import torch
-from helpers import clip_ppo_grads, collect_point_batch, grads, make_recipe_ppo
+from helpers import clip_ppo_grads, grads, make_recipe_ppo, point_batch_with_gae
 from tensordict import TensorDict
 
 from torchrl_htse.experiment import PopulationConfig, make_policy_nets
@@ -17,11 +17,7 @@ N, E, T, B = 3, 4, 32, 64
 @pytest.fixture(scope="module")
 def batch() -> TensorDict:
     """One collected POINT batch [N, E, T] with GAE entries (random initial policies)."""
-    ppo = make_recipe_ppo(seed=7)
-    data = collect_point_batch(ppo.actor, N, E, T)
-    with torch.no_grad():
-        ppo.advantage_module(data)
-    return data
+    return point_batch_with_gae(make_recipe_ppo(seed=7), N, E, T)
 
 
 @pytest.mark.parametrize(

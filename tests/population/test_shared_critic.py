@@ -5,21 +5,17 @@ from __future__ import annotations
 
 import pytest
 import torch
-from helpers import collect_point_batch, make_critic, make_net
+from helpers import collect_point_batch, make_critic, make_net, make_point_agents
 from tensordict import TensorDict
 
-from torchrl_htse.envs import PointEnv
-from torchrl_htse.modules import PopulationModule, make_population_actor
+from torchrl_htse.modules import PopulationModule
 from torchrl_htse.population import PopulationPPO, SharedCritic
 
 N, E, T = 4, 4, 32
 
 
 def make_agents(seed: int):
-    torch.manual_seed(seed)
-    nets = [make_net() for _ in range(N)]
-    critics = [make_critic() for _ in range(N)]
-    return make_population_actor(nets, PointEnv(1).action_spec_unbatched), critics
+    return make_point_agents(N, seed)
 
 
 @pytest.fixture(scope="module")
