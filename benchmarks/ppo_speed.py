@@ -35,7 +35,7 @@ from _results import write_results
 from tensordict import TensorDictBase
 from torch.nn import functional as F
 
-from torchrl_htse.experiment import make_population
+from torchrl_htse.experiment import make_population, ppo_settings
 from torchrl_htse.htse import HTSEConfig
 from torchrl_htse.modules import LOC_BOUND, PopulationModule
 
@@ -178,16 +178,7 @@ class ReferencePPO:
 # --- the benchmark -------------------------------------------------------------------------------
 def reference_like(ppo, cfg: HTSEConfig) -> ReferencePPO:
     """The reference of ``ppo``'s update (its weights copied) with ``cfg``'s PPO settings."""
-    return ReferencePPO(
-        ppo.actor_population,
-        ppo.critic_population,
-        lr=cfg.lr,
-        minibatch_size=cfg.minibatch_size,
-        num_epochs=cfg.ppo_epochs,
-        gamma=cfg.gamma,
-        lmbda=cfg.gae_lambda,
-        generator=torch.Generator().manual_seed(cfg.seed),
-    )
+    return ReferencePPO(ppo.actor_population, ppo.critic_population, **ppo_settings(cfg))
 
 
 def best_seconds(fns: dict[str, Callable[[], None]], prepare: Callable[[], object], repeats: int) -> dict:

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 from ._config import PopulationConfig, config_from_dict, parse_config, require_positive, require_positive_ints
 from ._evaluation import Evaluation, evaluate_population, grade_rollout
-from ._factories import Population, make_critics, make_policy_nets, make_population
+from ._factories import Population, make_critics, make_policy_nets, make_population, ppo_settings
 from ._loggers import LOGGERS, RunLoggers
 from ._report import PopulationReport, kept_agents
 from ._run import RecipeRun, rng_state, seed_everything, set_rng_state
@@ -50,6 +50,7 @@ __all__ = [
     "make_policy_nets",
     "make_population",
     "parse_config",
+    "ppo_settings",
     "read_timeline",
     "require_positive",
     "require_positive_ints",

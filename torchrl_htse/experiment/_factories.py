@@ -5,6 +5,7 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from functools import partial
+from typing import Any
 
 import torch
 from tensordict.nn import TensorDictModule, TensorDictModuleBase
@@ -126,6 +127,24 @@ def collecting_env(task: Task, batch_shape: tuple[int, ...], seed: int) -> EnvBa
     return task.build(batch_shape, seed=seed).append_transform(RewardSum())
 
 
+def ppo_settings(cfg: PopulationConfig) -> dict[str, Any]:
+    """:class:`~torchrl_htse.population.PopulationPPO`'s settings from a config: learning rate, minibatch,
+    epochs, gamma, GAE lambda, and a minibatch generator seeded with ``cfg.seed``.
+
+    Examples:
+        >>> ppo_settings(PopulationConfig(gae_lambda=1.0))["lmbda"]
+        1.0
+    """
+    return {
+        "lr": cfg.lr,
+        "minibatch_size": cfg.minibatch_size,
+        "num_epochs": cfg.ppo_epochs,
+        "gamma": cfg.gamma,
+        "lmbda": cfg.gae_lambda,
+        "generator": torch.Generator().manual_seed(cfg.seed),
+    }
+
+
 def make_population(
     cfg: PopulationConfig,
     nets: Sequence[TensorDictModuleBase] | None = None,
@@ -183,12 +202,7 @@ def make_population(
     ppo = PopulationPPO(
         actor,
         critic,
-        lr=cfg.lr,
-        minibatch_size=cfg.minibatch_size,
-        num_epochs=cfg.ppo_epochs,
-        gamma=cfg.gamma,
-        lmbda=cfg.gae_lambda,
-        generator=torch.Generator().manual_seed(cfg.seed),
+        **ppo_settings(cfg),
         extra_loss=None if extra_loss is None else extra_loss(actor),
     )
     collector = PopulationCollector(
