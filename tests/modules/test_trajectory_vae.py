@@ -9,6 +9,7 @@ from tensordict import TensorDict
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from torchrl_htse import _keys
+from torchrl_htse._validation import NonFiniteError
 from torchrl_htse.modules import TrajectoryDecoder, TrajectoryEncoder, TrajectoryVAE
 
 OBS_DIM, Z_DIM, HIDDEN = 6, 8, 16
@@ -205,6 +206,34 @@ def test_decoder_bad_input():
         TrajectoryDecoder(OBS_DIM, teacher_forcing=-0.1)
     with pytest.raises(ValueError, match="time steps"):  # s_0 alone: nothing to decode
         decoder(TensorDict(observation=torch.randn(3, 1, OBS_DIM), z=torch.randn(3, Z_DIM), batch_size=[3]))
+
+
+@pytest.mark.parametrize("bad", [float("nan"), float("inf")])
+def test_non_finite_observations_are_refused_instead_of_giving_nan(bad):
+    vae = TrajectoryVAE.from_dims(OBS_DIM, hidden_size=HIDDEN)
+    td = _trajectories(4)
+    td[_keys.OBSERVATION][2, 5, 1] = bad
+    with pytest.raises(NonFiniteError, match=r"observation holds NaN or inf \(1 of 264 entries\)"):
+        vae(td)
+    with pytest.raises(NonFiniteError, match="observation holds NaN or inf"):
+        vae.embed(td)
+    decoder = vae.decoder
+    z, s0 = torch.randn(4, Z_DIM), torch.randn(4, OBS_DIM)
+    with pytest.raises(NonFiniteError, match="z holds NaN or inf"):
+        decoder.rollout(z.index_fill(0, torch.tensor([1]), bad), s0, 5)
+    with pytest.raises(NonFiniteError, match="initial_observation holds NaN or inf"):
+        decoder.rollout(z, s0.index_fill(0, torch.tensor([1]), bad), 5)
+
+
+def test_integer_observations_are_refused_naming_the_argument():
+    vae = TrajectoryVAE.from_dims(OBS_DIM, hidden_size=HIDDEN)
+    td = TensorDict(observation=torch.ones(2, 5, OBS_DIM, dtype=torch.long), batch_size=[2, 5])
+    with pytest.raises(ValueError, match=r"observation must be a floating-point tensor .* torch\.int64"):
+        vae(td)
+    with pytest.raises(ValueError, match="initial_observation must be a floating-point tensor"):
+        vae.decoder.rollout(torch.randn(2, Z_DIM), torch.ones(2, OBS_DIM, dtype=torch.long), 3)
+    with pytest.raises(TypeError, match=r"z must be a torch\.Tensor, got list"):
+        vae.decoder.rollout([0.0] * Z_DIM, torch.randn(OBS_DIM), 3)
 
 
 def test_vae_forward_keys_and_sampling():

@@ -12,6 +12,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.modules import ProbabilisticActor
 
 from torchrl_htse import _keys
+from torchrl_htse._validation import NonFiniteError
 from torchrl_htse.modules import ZConditionedActor
 
 OBS_DIM, Z_DIM = 6, 8
@@ -69,6 +70,24 @@ def test_actor_bad_input():
     actor = ZConditionedActor(OBS_DIM, 2)
     with pytest.raises(ValueError, match="z must have shape"):
         actor.clone_with_fixed_z(torch.randn(2, Z_DIM))
+
+
+@pytest.mark.parametrize("key", ["observation", "z"])
+def test_actor_refuses_nan_inputs_instead_of_acting_on_them(key):
+    actor = ZConditionedActor(OBS_DIM, 2)
+    td = TensorDict(observation=torch.randn(5, OBS_DIM), z=torch.randn(5, Z_DIM), batch_size=[5])
+    td[key][3, 0] = float("nan")
+    with pytest.raises(NonFiniteError, match=rf"^{key} holds NaN or inf \(1 of"):
+        actor(td)
+
+
+def test_actor_refuses_integer_observations_naming_them():
+    actor = ZConditionedActor(OBS_DIM, 2)
+    td = TensorDict(
+        observation=torch.ones(5, OBS_DIM, dtype=torch.int32), z=torch.randn(5, Z_DIM), batch_size=[5]
+    )
+    with pytest.raises(ValueError, match=r"observation must be a floating-point tensor .* torch\.int32"):
+        actor(td)
 
 
 def test_clone_with_fixed_z_matches_the_conditioned_actor_and_is_independent():

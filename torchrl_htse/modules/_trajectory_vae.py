@@ -11,7 +11,13 @@ from torch import nn
 from torchrl.envs.utils import ExplorationType, exploration_type
 
 from torchrl_htse._keys import OBSERVATION, RECONSTRUCTION, Z_LOC, Z_SCALE, Z
-from torchrl_htse._validation import check_positive, check_positive_int, check_probability
+from torchrl_htse._validation import (
+    check_finite,
+    check_float_tensor,
+    check_positive,
+    check_positive_int,
+    check_probability,
+)
 from torchrl_htse.modules._layout import read_per_trajectory, read_trajectories, write_per_trajectory
 
 __all__ = ["TrajectoryDecoder", "TrajectoryEncoder", "TrajectoryVAE"]
@@ -20,12 +26,13 @@ _DETERMINISTIC_TYPES = (ExplorationType.DETERMINISTIC, ExplorationType.MODE, Exp
 
 
 def _check_trajectory_tensor(name: str, value: torch.Tensor, feature_dim: int, min_steps: int = 1) -> None:
-    if not isinstance(value, torch.Tensor):
-        raise TypeError(f"{name} must be a torch.Tensor, got {type(value).__name__}")
+    """A float tensor ``[*B, T, F]`` without NaN or inf (one reduction: it runs in every training step)."""
+    check_float_tensor(name, value, finite=False)
     if value.ndim < 2 or value.shape[-1] != feature_dim or value.shape[-2] < min_steps:
         raise ValueError(
             f"{name} must have shape [*B, T, {feature_dim}] with T >= {min_steps}, got {tuple(value.shape)}"
         )
+    check_finite(name, value)
 
 
 class TrajectoryEncoder(TensorDictModuleBase):
@@ -216,8 +223,12 @@ class TrajectoryDecoder(TensorDictModuleBase):
             if teacher_forcing is None
             else check_probability("teacher_forcing", teacher_forcing)
         )
-        if not isinstance(z, torch.Tensor) or z.ndim < 1 or z.shape[-1] != self.z_dim:
-            raise ValueError(f"z must have shape [*B, {self.z_dim}], got {tuple(getattr(z, 'shape', ()))}")
+        check_float_tensor("z", z)
+        check_float_tensor("initial_observation", initial_observation)
+        if targets is not None:
+            check_float_tensor("targets", targets)
+        if z.ndim < 1 or z.shape[-1] != self.z_dim:
+            raise ValueError(f"z must have shape [*B, {self.z_dim}], got {tuple(z.shape)}")
         batch = z.shape[:-1]
         if initial_observation.shape != (*batch, self.observation_dim):
             raise ValueError(

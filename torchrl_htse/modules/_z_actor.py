@@ -13,7 +13,7 @@ from torchrl.data import Bounded
 from torchrl.modules import MLP, ProbabilisticActor, TanhNormal
 
 from torchrl_htse._keys import ACTION, OBSERVATION, Z
-from torchrl_htse._validation import check_positive_int
+from torchrl_htse._validation import check_float_tensor, check_positive_int
 from torchrl_htse.modules._replay_scored_actor import ReplayScoredActor, tanh_normal_kwargs
 from torchrl_htse.modules._scale import normal_param_extractor
 
@@ -43,6 +43,13 @@ class _ZConditionedNet(nn.Module):
         self.observation_dim, self.z_dim = observation_dim, z_dim
 
     def forward(self, observation: torch.Tensor, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(loc, scale)`` of ``cat(observation, z)``; refuses integer inputs and NaN or inf in them."""
+        check_float_tensor("observation", observation)
+        check_float_tensor("z", z)
+        return self.params(observation, z)
+
+    def params(self, observation: torch.Tensor, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(loc, scale)`` without the value checks: callable under ``torch.vmap`` (a clone's population)."""
         if observation.shape[-1] != self.observation_dim:
             raise ValueError(
                 f"observation must have {self.observation_dim} features (the policy's observation_dim), got "
@@ -87,7 +94,8 @@ class _FixedZNet(nn.Module):
 
     def forward(self, observation: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         z = self.z.expand(*observation.shape[:-1], self.z.shape[-1])
-        return self.net(observation, z)
+        # vmapped over the population, where a data-dependent check cannot run: the learner checks the batches
+        return self.net.params(observation, z)
 
 
 class ZConditionedActor(ProbabilisticActor):
