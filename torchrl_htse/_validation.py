@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import operator
 from collections.abc import Sequence
 
 import torch
@@ -130,17 +131,36 @@ def check_device(name: str, device: object) -> torch.device:
     if resolved.type == "cuda":
         if not torch.cuda.is_available():
             raise ValueError(
-                f"{name} is {device!r}, but torch.cuda.is_available() is False on this machine (no GPU, or a "
+                f"{name} is '{resolved}', but torch.cuda.is_available() is False on this machine (no GPU, or a "
                 "CPU-only torch build): use 'cpu'"
             )
         count = torch.cuda.device_count()
         if resolved.index is not None and resolved.index >= count:
             raise ValueError(
-                f"{name} is {device!r}, but this machine has {count} CUDA device(s): use 'cuda:0' to 'cuda:{count - 1}'"
+                f"{name} is '{resolved}', but this machine has {count} CUDA device(s): use 'cuda:0' to "
+                f"'cuda:{count - 1}'"
             )
     elif resolved.type == "mps" and not torch.backends.mps.is_available():
-        raise ValueError(f"{name} is {device!r}, but MPS is not available on this machine: use 'cpu'")
+        raise ValueError(f"{name} is '{resolved}', but MPS is not available on this machine: use 'cpu'")
     return resolved
+
+
+DEFAULT_DEVICE = "torch's default device (torch.set_default_device, or a `with torch.device(...)` block)"
+
+
+def check_default_device() -> torch.device:
+    """torch's default device, if this machine has it; else a ``ValueError`` that says so.
+
+    What makes tensors (a population, its critics) calls it first: a default device this machine lacks
+    otherwise fails at the first tensor, in torch's own words (a bare ``AssertionError`` for CUDA).
+    """
+    try:
+        device = torch.get_default_device()
+    except (AssertionError, RuntimeError) as error:  # torch asks the device for its index: no CUDA here
+        raise ValueError(
+            f"{DEFAULT_DEVICE} cannot be used on this machine ({error}): use 'cpu' (torch.set_default_device('cpu'))"
+        ) from None
+    return check_device(DEFAULT_DEVICE, device)
 
 
 def check_seed(name: str, value: object, *, allow_none: bool = True) -> int | None:
@@ -154,9 +174,13 @@ def check_seed(name: str, value: object, *, allow_none: bool = True) -> int | No
     """
     if allow_none and value is None:
         return None
-    if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+    try:
+        seed = None if isinstance(value, bool) else operator.index(value)  # numpy ints too
+    except TypeError:
+        seed = None
+    if seed is None or seed < 0:
         raise ValueError(f"{name} must be {'None or ' if allow_none else ''}an int >= 0, got {value!r}")
-    return value
+    return seed
 
 
 def check_batch_shape(name: str, value: object) -> torch.Size:

@@ -232,6 +232,10 @@ def test_step_before_reset_is_refused():
         ({"net_file": DEFAULT_ROUTE_FILE}, "net_file"),  # valid XML, but not a network
         ({"num_envs": 0}, "num_envs"),
         ({"num_envs": (2, 0)}, "num_envs"),
+        ({"num_envs": 2.5}, "num_envs must be a positive int or a tuple of positive ints, got 2.5"),
+        ({"seed": -1}, "seed must be None or an int >= 0, got -1"),
+        ({"seed": 1.5}, "seed must be None or an int >= 0, got 1.5"),
+        ({"device": "gpu"}, "device must be a torch device such as 'cpu' or 'cuda', got 'gpu'"),
         ({"observed_cars": -1}, "observed_cars"),
         ({"max_steps": 0}, "max_steps"),
         ({"step_length": 0.0}, "step_length"),
@@ -251,6 +255,19 @@ def test_bad_arguments_name_the_argument(kwargs, argument):
     kwargs = {"num_envs": 2, **kwargs}
     with pytest.raises(ValueError, match=argument):
         IntersectionEnv(**kwargs)
+
+
+def test_a_cuda_device_without_cuda_is_refused_naming_the_device(monkeypatch):
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)  # as on a CPU-only machine, on any machine
+    with pytest.raises(ValueError, match=r"device is 'cuda', but torch\.cuda\.is_available\(\) is False"):
+        IntersectionEnv(2, device="cuda")
+
+
+def test_a_negative_seed_after_construction_is_refused_before_sumo_sees_it():
+    with IntersectionEnv(2, seed=0) as env:
+        with pytest.raises(ValueError, match="seed must be None or an int >= 0, got -3"):
+            env.set_seed(-3)
+        env.set_seed(np.int64(3))  # numpy ints are seeds too
 
 
 def test_malformed_action_is_refused():

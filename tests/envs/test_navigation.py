@@ -132,6 +132,8 @@ def test_goal_termination_can_be_switched_off():
     [
         ({"num_envs": 0}, "num_envs"),
         ({"num_envs": (2, -1)}, "num_envs"),
+        ({"num_envs": 2.5}, "num_envs must be a positive int or a tuple of positive ints, got 2.5"),
+        ({"num_envs": "4"}, "num_envs must be a positive int or a tuple of positive ints, got '4'"),
         ({"num_envs": 2, "reward": "manhattan"}, "reward"),
         ({"num_envs": 2, "frame_skip": 0}, "frame_skip"),
         ({"num_envs": 2, "max_speed": -1.0}, "max_speed"),

@@ -46,6 +46,12 @@ def test_build_checks_the_batch_and_the_behaviour_key():
         blind.build((1, 1))
 
 
+@pytest.mark.parametrize("batch_shape", [2.5, (2, 1.0), "2", (), (0, 1)])
+def test_build_refuses_a_batch_shape_that_is_not_positive_ints_naming_it(batch_shape):
+    with pytest.raises(ValueError, match=r"^batch_shape must be a positive int or a tuple of positive ints"):
+        POINT.build(batch_shape)
+
+
 def test_from_env_copies_the_position_key():
     from torchrl.envs import RenameTransform, TransformedEnv
 

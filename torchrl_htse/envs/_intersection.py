@@ -14,7 +14,7 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
-from torchrl_htse._validation import check_positive
+from torchrl_htse._validation import check_batch_shape, check_device, check_positive, check_seed
 
 from .. import _keys as K
 from ._intersection_styles import INTERSECTION_STYLES, style_class
@@ -38,13 +38,6 @@ from ._sumo_session import SumoSession
 EGO_FIELDS: tuple[str, ...] = ("x", "y", "vx", "vy")
 #: Fields of one observed crossing car (``present`` is 0 for padding).
 CAR_FIELDS: tuple[str, ...] = ("x", "y", "vx", "vy", "present")
-
-
-def _batch_shape(num_envs: int | Sequence[int]) -> torch.Size:
-    shape = (num_envs,) if isinstance(num_envs, int) and not isinstance(num_envs, bool) else tuple(num_envs)
-    if not shape or not all(isinstance(n, int) and not isinstance(n, bool) and n >= 1 for n in shape):
-        raise ValueError(f"num_envs must be a positive int or a tuple of positive ints, got {num_envs!r}")
-    return torch.Size(shape)
 
 
 class IntersectionEnv(EnvBase):
@@ -143,8 +136,9 @@ class IntersectionEnv(EnvBase):
         seed: int | None = None,
         device: torch.device | str = "cpu",
     ) -> None:
-        batch_size = _batch_shape(num_envs)
-        super().__init__(device=device, batch_size=batch_size)
+        batch_size = check_batch_shape("num_envs", num_envs)
+        check_seed("seed", seed)
+        super().__init__(device=check_device("device", device), batch_size=batch_size)
         self._num = math.prod(batch_size)
         self.traffic = CrossingTraffic() if traffic is None else traffic
         if not isinstance(self.traffic, CrossingTraffic):
@@ -305,6 +299,7 @@ class IntersectionEnv(EnvBase):
         self._car_index_cache: tuple[list[str], np.ndarray, np.ndarray] | None = None
 
     def _set_seed(self, seed: int | None) -> None:
+        check_seed("seed", seed)
         children = np.random.SeedSequence(seed).spawn(self._num)
         self._rngs = [np.random.default_rng(c) for c in children]
 

@@ -11,19 +11,14 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
+from torchrl_htse._validation import check_batch_shape, check_seed
+
 from .. import _keys as K
 from ._layout import NavigationLayout
 from ._simulator import PointMassSimulator
 
 #: Layout of the observation vector.
 OBSERVATION_FIELDS: tuple[str, ...] = ("x", "y", "z", "vx", "vy", "vz")
-
-
-def _batch_shape(num_envs: int | Sequence[int]) -> torch.Size:
-    shape = (num_envs,) if isinstance(num_envs, int) else tuple(num_envs)
-    if not shape or not all(isinstance(n, int) and not isinstance(n, bool) and n >= 1 for n in shape):
-        raise ValueError(f"num_envs must be a positive int or a tuple of positive ints, got {num_envs!r}")
-    return torch.Size(shape)
 
 
 class NavigationEnv(EnvBase):
@@ -80,14 +75,13 @@ class NavigationEnv(EnvBase):
         nthread: int | None = None,
         device: torch.device | str = "cpu",
     ) -> None:
-        batch_size = _batch_shape(num_envs)
+        batch_size = check_batch_shape("num_envs", num_envs)
         if torch.device(device).type != "cpu":
             raise ValueError(
                 f"device must be 'cpu': the point-mass physics runs in MuJoCo on the CPU (move the batch to "
                 f"{device!r} after the env, e.g. with a DeviceCastTransform), got {device!r}"
             )
-        if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int) or seed < 0):
-            raise ValueError(f"seed must be None or an int >= 0, got {seed!r}")
+        check_seed("seed", seed)
         super().__init__(device=device, batch_size=batch_size)
         self.layout = layout
         self.terminate_on_goal = bool(terminate_on_goal)
@@ -224,8 +218,7 @@ class NavigationEnv(EnvBase):
         self._was_reset = True  # the batch goes on mid-episode
 
     def _set_seed(self, seed: int | None) -> None:
-        if seed is not None and seed < 0:
-            raise ValueError(f"seed must be None or an int >= 0, got {seed!r}")
+        check_seed("seed", seed)
         self._rng = np.random.default_rng(seed)
 
     def close(self, *, raise_if_closed: bool = True) -> None:

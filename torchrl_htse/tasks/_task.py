@@ -22,7 +22,7 @@ from torchrl.envs import (
 )
 
 from torchrl_htse._keys import MASK, NEXT, POSITION
-from torchrl_htse._validation import check_positive_int
+from torchrl_htse._validation import check_batch_shape, check_positive_int
 
 #: ``make_env(batch_shape, seed=None) -> EnvBase``: builds the task's environment for a batch shape.
 EnvFactory = Callable[..., EnvBase]
@@ -170,9 +170,7 @@ class Task:
         Raises:
             ValueError: if the environment's batch size is not ``batch_shape`` or it has no behaviour key.
         """
-        shape = (batch_shape,) if isinstance(batch_shape, int) else tuple(batch_shape)
-        if not shape or not all(isinstance(s, int) and not isinstance(s, bool) and s >= 1 for s in shape):
-            raise ValueError(f"batch_shape must be positive ints, got {batch_shape!r}")
+        shape = tuple(check_batch_shape("batch_shape", batch_shape))
         if in_worker:
             worker = ParallelEnv(1, partial(self.make_env, shape, seed), mp_start_method="spawn")
             return TransformedEnv(
