@@ -13,6 +13,7 @@ from torch import nn
 from torchrl.envs import EnvBase, RewardSum
 from torchrl.modules import MLP, ValueOperator
 
+from torchrl_htse._validation import check_default_device
 from torchrl_htse.collectors import PopulationCollector
 from torchrl_htse.modules import PopulationModule, make_population_actor, normal_param_extractor
 from torchrl_htse.population import PopulationPPO
@@ -178,6 +179,7 @@ def make_population(
         (2, torch.Size([2, 1]))
         >>> population.collector.shutdown()
     """
+    check_default_device()
     nets = make_policy_nets(cfg) if nets is None else nets
     n = len(nets)
     if n != cfg.num_agents:

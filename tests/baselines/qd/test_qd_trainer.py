@@ -36,6 +36,12 @@ def test_qd_config_validation_names_the_field(field, value):
         QDConfig(num_agents=4, **{field: value}).validate()
 
 
+def test_a_cuda_default_device_without_cuda_is_refused_before_any_tensor(monkeypatch):
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)  # as on a CPU-only machine, on any machine
+    with torch.device("cuda"), pytest.raises(ValueError, match=r"^torch's default device \(.*: use 'cpu'"):
+        make_qd_population(QDConfig(**SMALL_POPULATION))
+
+
 def test_halves_are_balanced_and_seeded():
     groups = draw_halves(10, torch.Generator().manual_seed(3))
     assert sorted(groups.tolist()) == [0] * 5 + [1] * 5

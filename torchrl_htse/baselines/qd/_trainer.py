@@ -17,6 +17,7 @@ import torch
 from tensordict import TensorDictBase
 
 from torchrl_htse._keys import DONE, NEXT, REWARD
+from torchrl_htse._validation import check_default_device
 from torchrl_htse.experiment import (
     Evaluation,
     Population,
@@ -105,6 +106,7 @@ def make_qd_population(cfg: QDConfig) -> Population:
         (2, [0, 0, 1, 1])
         >>> population.collector.shutdown()
     """
+    check_default_device()  # before the critics' first tensor
     critics = make_critics(2, cfg.task.dims()["observation"])
     groups = draw_halves(cfg.num_agents, torch.Generator().manual_seed(cfg.seed + 6))
     critic = SharedCritic([critics.agent_module(QUALITY), critics.agent_module(DIVERSITY)], groups)
