@@ -153,6 +153,16 @@ def test_bad_tensordicts_fail_with_a_clear_message(module) -> None:
         )
 
 
+@pytest.mark.parametrize("module", [DPPSelect(3), DPPSubsample(3)], ids=["select", "subsample"])
+@pytest.mark.parametrize("batch", [[0], [2, 0]])
+def test_an_empty_tensordict_fails_saying_there_are_no_candidates(module, batch) -> None:
+    empty = TensorDict(embedding=torch.zeros(*batch, 4), quality=torch.zeros(*batch), batch_size=batch)
+    with pytest.raises(ValueError, match=r"holds no candidates .*: k must be in \[1, N\] .* got k = 3"):
+        module(empty)
+    with pytest.raises(ValueError, match=r"holds no candidates"):
+        module(TensorDict({}, batch_size=batch))  # no entries either: the count is what is wrong
+
+
 # --------------------------------------------------------------------------------------------------
 # DPPSubsample: no env, in a replay buffer, composed, refused in an env
 

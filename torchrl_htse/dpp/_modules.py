@@ -72,6 +72,11 @@ def _select_candidates(
         )
     embedding_key, quality_key = keys
     batch = tensordict.batch_size
+    if batch[-1] == 0:
+        raise ValueError(
+            f"{owner}: the tensordict holds no candidates (its last batch dim is 0, batch_size "
+            f"{tuple(batch)}): k must be in [1, N] for N candidates, got k = {k}"
+        )
     embedding = tensordict.get(embedding_key, None)
     quality = tensordict.get(quality_key, None)
     for key, value in ((embedding_key, embedding), (quality_key, quality)):
