@@ -238,3 +238,12 @@ def point_batch_with_gae(ppo, num_agents: int, envs: int, steps: int) -> TensorD
     with torch.no_grad():
         ppo.advantage_module(data)
     return data
+
+
+def corrupted_copy(zoo: Path, out: Path) -> Path:
+    """A copy of the zoo file ``zoo`` with one byte of its payload flipped (a module name in its pickle): the
+    file still unpickles, only its SHA-256 tells."""
+    data = bytearray(zoo.read_bytes())
+    data[data.index(b"tensordict")] ^= 0x20
+    out.write_bytes(bytes(data))
+    return out

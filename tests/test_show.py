@@ -14,7 +14,7 @@ import imageio.v3 as iio
 import numpy as np
 import pytest
 import torch
-from helpers import eval_returns, point_evaluation
+from helpers import corrupted_copy, eval_returns, point_evaluation
 
 from torchrl_htse.experiment import TIMELINE, read_timeline, timeline_summary
 from torchrl_htse.experiment._timeline import format_changes
@@ -130,6 +130,13 @@ def test_show_of_a_zoo_file_writes_beside_it(tiny_dvd_run, tmp_path):
         "best-show/agents.csv",
         "best-show/best_trajectories.png",
     }, "without its run directory there are no reward curves"
+
+
+def test_show_of_a_corrupted_zoo_exits_non_zero_naming_the_file(tiny_dvd_run, tmp_path):
+    bad = corrupted_copy(tiny_dvd_run / "zoo.pt", tmp_path / "zoo.pt")
+    with pytest.raises(SystemExit, match=r"^error: .*zoo\.pt does not match the SHA-256 it carries") as exit_:
+        main([str(bad)])
+    assert exit_.value.code != 0 and not (tmp_path / "zoo-show").exists()
 
 
 def test_show_compare_draws_two_runs_in_one_figure_and_prints_both_tables(dvd_run, tiny_dvd_run, capsys):

@@ -3,6 +3,7 @@ rebuilt from a run directory, ``python -m torchrl_htse.zoo export``, and files t
 
 from __future__ import annotations
 
+import io
 import json
 import shutil
 import subprocess
@@ -10,14 +11,21 @@ import sys
 
 import pytest
 import torch
-from helpers import eval_returns
+from helpers import corrupted_copy, eval_returns
 from tensordict import TensorDict
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from torchrl_htse.envs import PointEnv
 from torchrl_htse.experiment import PopulationConfig, evaluate_population, make_population
-from torchrl_htse.tasks import POINT
-from torchrl_htse.zoo import export_population, export_run, load_population, main, rebuild_population
+from torchrl_htse.tasks import INTERSECTION, MAZE, POINT
+from torchrl_htse.zoo import (
+    UncheckedZooWarning,
+    export_population,
+    export_run,
+    load_population,
+    main,
+    rebuild_population,
+)
 
 
 def recorded(zoo) -> list[float]:
@@ -134,7 +142,7 @@ def test_a_zoo_that_is_not_one_is_refused_naming_the_file(tmp_path):
     with pytest.raises(ValueError, match=r"zoo\.pt cannot be read as a zoo"):
         load_population(bad)
     torch.save({"version": 99}, bad)
-    with pytest.raises(ValueError, match="not a zoo of version 2"):
+    with pytest.raises(ValueError, match="not a zoo of version 3"):
         load_population(bad)
     with pytest.raises(ValueError, match=r"nowhere\.pt cannot be read as a zoo"):
         load_population(tmp_path / "nowhere.pt")
@@ -153,3 +161,33 @@ def test_a_run_without_a_population_is_refused_naming_the_file(dvd_run):
         main(["export", str(dvd_run)])
     with pytest.raises(ValueError, match=r"config\.json"):
         export_run(dvd_run.parent / "no_run")
+
+
+def test_a_corrupted_zoo_is_refused_naming_the_file(tiny_dvd_run, tmp_path):
+    bad = corrupted_copy(tiny_dvd_run / "zoo.pt", tmp_path / "copied.pt")
+    with pytest.raises(ValueError, match=r"copied\.pt does not match the SHA-256 it carries .* corrupted"):
+        load_population(bad)
+    truncated = tmp_path / "truncated.pt"
+    truncated.write_bytes((tiny_dvd_run / "zoo.pt").read_bytes()[:-100])
+    with pytest.raises(ValueError, match=r"truncated\.pt cannot be read as a zoo"):
+        load_population(truncated)
+
+
+def test_a_zoo_of_version_2_without_a_digest_loads_with_a_warning(tiny_dvd_run, tmp_path):
+    outer = torch.load(tiny_dvd_run / "zoo.pt", weights_only=True)
+    assert outer["sha256"] and outer["version"] == 3
+    payload = torch.load(io.BytesIO(outer["payload"].numpy().tobytes()), weights_only=False)
+    old = tmp_path / "old.pt"
+    torch.save({**payload, "version": 2}, old)  # the layout zoos had before they carried a SHA-256
+    with pytest.warns(UncheckedZooWarning, match=r"old\.pt is a zoo of version 2, .* loaded unchecked"):
+        zoo = load_population(old)
+    assert recorded(zoo) == recorded(load_population(tiny_dvd_run / "zoo.pt"))
+
+
+def test_a_zoo_is_evaluated_only_on_a_task_whose_shapes_it_was_trained_on(tiny_dvd_run):
+    zoo = load_population(tiny_dvd_run / "zoo.pt")
+    assert zoo.evaluate(task=MAZE).returns.shape == (3,), "another task with POINT's observations and actions"
+    with pytest.raises(ValueError, match=r"^task: .* trained on 'point', and task 'intersection' gives "):
+        zoo.evaluate(task=INTERSECTION)
+    with pytest.raises(ValueError, match=r"task must be a torchrl_htse\.tasks\.Task, got str"):
+        zoo.evaluate(task="maze")

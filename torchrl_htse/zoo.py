@@ -9,6 +9,10 @@ older run, rebuild it from the last checkpoint:
 
     python -m torchrl_htse.zoo export runs/htse_point-<time> [--out zoo.pt]
 
+The file carries the SHA-256 of its content, and :func:`load_population` refuses one that does not match it
+(a corrupted copy), naming the file. A zoo written before zoos carried it (version 2) loads with an
+:class:`UncheckedZooWarning`; export it again to add the digest.
+
 Examples:
     >>> import tempfile
     >>> from pathlib import Path
@@ -36,11 +40,18 @@ from typing import Any
 import torch
 
 from torchrl_htse.experiment import Evaluation, Population, evaluate_population
-from torchrl_htse.experiment._zoo import Zoo, ZooAgent, export_population, load_population
+from torchrl_htse.experiment._zoo import (
+    UncheckedZooWarning,
+    Zoo,
+    ZooAgent,
+    export_population,
+    load_population,
+)
 from torchrl_htse.tasks import Task
 
 __all__ = [
     "RebuiltRun",
+    "UncheckedZooWarning",
     "Zoo",
     "ZooAgent",
     "export_population",

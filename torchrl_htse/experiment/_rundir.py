@@ -181,7 +181,7 @@ class RunDirectory:
             os.replace(_hash_path(path), _hash_path(previous))
             os.replace(path, previous)
         atomic_write_bytes(path, data)
-        atomic_write_bytes(_hash_path(path), hashlib.sha256(data).hexdigest().encode())
+        atomic_write_bytes(_hash_path(path), sha256_hex(data).encode())
         return path
 
     def load_checkpoint(self, name: str = "last.pt") -> dict[str, Any] | None:
@@ -221,12 +221,22 @@ class RunDirectory:
         return self.figures / name
 
 
+def sha256_hex(data: bytes) -> str:
+    """The SHA-256 of ``data`` as hex: what checkpoints (beside them) and zoo files (inside them) carry.
+
+    Examples:
+        >>> sha256_hex(b"")[:16]
+        'e3b0c44298fc1c14'
+    """
+    return hashlib.sha256(data).hexdigest()
+
+
 def _hash_path(path: Path) -> Path:
     return path.with_name(f"{path.name}.sha256")
 
 
 def _digest_file(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()
+    return sha256_hex(path.read_bytes())
 
 
 def _read_digest(path: Path) -> str | None:

@@ -3,12 +3,20 @@
 :func:`export_population` writes it, :func:`load_population` reads it back as ready TorchRL actors; the
 recipes' :meth:`~torchrl_htse.experiment.PopulationReport.write_zoo` writes ``zoo.pt`` with it. The public
 home of these names is :mod:`torchrl_htse.zoo`, which adds rebuilding a zoo from a run directory.
+
+The file carries the SHA-256 of what it holds, as checkpoints do (there beside the file: a zoo travels
+alone): ``torch.save`` of ``{"format": "torchrl_htse zoo", "version": 3, "sha256": ..., "payload": ...}``,
+the payload being the bytes (a ``uint8`` tensor) of the ``torch.save`` of the agents and their records.
+:func:`load_population` checks the digest before it unpickles the payload and refuses a file that does not
+match it. A zoo of version 2 (written before zoos carried a digest) still loads, with a
+:class:`UncheckedZooWarning`: export it again to add one.
 """
 
 from __future__ import annotations
 
 import io
 import json
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -16,16 +24,25 @@ from typing import Any
 import torch
 from tensordict.nn import TensorDictModuleBase
 from torchrl.data import TensorSpec
+from torchrl.envs import EnvBase
 
 from torchrl_htse.modules import make_population_actor
 from torchrl_htse.tasks import Task, resolve_task
+from torchrl_htse.tasks._task import close_env
 
 from ._evaluation import Evaluation, evaluate_population
 from ._factories import Population
-from ._rundir import atomic_write_bytes
+from ._rundir import atomic_write_bytes, sha256_hex
 
-#: Version of the zoo file layout; :func:`load_population` refuses others.
-ZOO_VERSION = 2
+#: Version of the zoo file layout; :func:`load_population` refuses others (but loads version 2, unchecked).
+ZOO_VERSION = 3
+#: The zoo files written before they carried a SHA-256: loaded with an :class:`UncheckedZooWarning`.
+UNCHECKED_ZOO_VERSION = 2
+ZOO_FORMAT = "torchrl_htse zoo"
+
+
+class UncheckedZooWarning(UserWarning):
+    """A zoo file without a SHA-256 (version 2) was loaded: nothing says it is the file that was written."""
 
 
 @dataclass
@@ -78,15 +95,29 @@ class Zoo:
             seed: the evaluation's seed (default: :attr:`eval_seed`).
 
         Keyword Args:
-            task: the task (default: :attr:`task`; give it for a task this process has not registered).
+            task: the task (default: :attr:`task`; give it for a task this process has not registered). Its
+                observations and actions must have the shapes the agents were trained on.
+
+        Raises:
+            ValueError: naming ``task``, if its observation or action shapes are not the zoo's.
         """
         from torchrl_htse.collectors import PopulationCollector
 
+        if task is not None and not isinstance(task, Task):
+            raise ValueError(f"task must be a torchrl_htse.tasks.Task, got {type(task).__name__}")
         task = task or self.task
         seed = self.eval_seed if seed is None else seed
         n = len(self.agents)
+        env = task.build((n, 1))
+        mismatch = self._spec_mismatch(env)
+        if mismatch:
+            close_env(env)
+            raise ValueError(
+                f"task: the zoo's agents were trained on {self.task_name!r}, and task {task.name!r} gives "
+                f"{mismatch}: evaluate them on a task with the observations and actions they were trained on"
+            )
         collector = PopulationCollector(
-            task.build((n, 1)),
+            env,
             self.population_actor(),
             frames_per_batch=n,
             eval_env=task.build((n, 1), seed, in_worker=task.one_simulation_per_process),
@@ -96,6 +127,21 @@ class Zoo:
             return evaluate_population(collector, task, seed=seed)
         finally:
             collector.shutdown()
+
+    def _spec_mismatch(self, env: EnvBase) -> str:
+        """What of ``env``'s observations (those the agents read) and actions differs from the zoo's, or ''."""
+        wrong = []
+        observation_spec = env.observation_spec_unbatched
+        for key in dict.fromkeys(key for agent in self.agents for key in agent.net.in_keys):
+            ours, theirs = self.observation_spec.get(key, None), observation_spec.get(key, None)
+            if ours is not None and (theirs is None or theirs.shape != ours.shape):
+                found = "none" if theirs is None else list(theirs.shape)
+                wrong.append(f"observation {key!r} of shape {found}, not {list(ours.shape)}")
+        if env.action_spec_unbatched.shape != self.action_spec.shape:
+            wrong.append(
+                f"actions of shape {list(env.action_spec_unbatched.shape)}, not {list(self.action_spec.shape)}"
+            )
+        return "; ".join(wrong)
 
 
 def export_population(
@@ -161,22 +207,76 @@ def export_population(
     }
     buffer = io.BytesIO()
     torch.save(payload, buffer)
-    return atomic_write_bytes(path, buffer.getvalue())
+    data = buffer.getvalue()
+    outer = io.BytesIO()
+    torch.save(
+        {
+            "format": ZOO_FORMAT,
+            "version": ZOO_VERSION,
+            "sha256": sha256_hex(data),
+            "payload": torch.frombuffer(bytearray(data), dtype=torch.uint8),
+        },
+        outer,
+    )
+    return atomic_write_bytes(path, outer.getvalue())
+
+
+def _read_zoo(path: Path) -> dict[str, Any]:
+    """The payload of the zoo file ``path``, its SHA-256 checked (or unchecked, with a warning, for version 2)."""
+    try:
+        data = path.read_bytes()
+        try:  # the outer record holds only a str, ints and a uint8 tensor: nothing to execute
+            outer = torch.load(io.BytesIO(data), weights_only=True)
+        except Exception:  # a zoo of version 2 pickles the agents' modules at the top level
+            outer = torch.load(io.BytesIO(data), weights_only=False)
+    except Exception as error:
+        raise ValueError(f"{path} cannot be read as a zoo ({type(error).__name__}: {error})") from error
+    if isinstance(outer, dict) and outer.get("format") == ZOO_FORMAT and outer.get("version") == ZOO_VERSION:
+        stored = outer.get("payload")
+        if not isinstance(stored, torch.Tensor) or stored.dtype != torch.uint8:
+            raise ValueError(
+                f"{path} is a damaged zoo: its payload is not the bytes export_population writes"
+            )
+        payload_bytes = stored.numpy().tobytes()
+        digest = sha256_hex(payload_bytes)
+        if digest != outer.get("sha256"):
+            raise ValueError(
+                f"{path} does not match the SHA-256 it carries (recorded {str(outer.get('sha256'))[:12]}..., "
+                f"its content {digest[:12]}...): the file is corrupted (a partial copy or download?); copy it "
+                "again, or export it again with python -m torchrl_htse.zoo export RUN_DIR"
+            )
+        try:
+            payload = torch.load(io.BytesIO(payload_bytes), weights_only=False)
+        except Exception as error:
+            raise ValueError(f"{path} cannot be read as a zoo ({type(error).__name__}: {error})") from error
+    elif isinstance(outer, dict) and outer.get("version") == UNCHECKED_ZOO_VERSION and "agents" in outer:
+        warnings.warn(
+            f"{path} is a zoo of version {UNCHECKED_ZOO_VERSION}, written before zoos carried a SHA-256: it is "
+            "loaded unchecked (a corrupted copy would go unnoticed); export it again with "
+            "python -m torchrl_htse.zoo export RUN_DIR to add one",
+            UncheckedZooWarning,
+            stacklevel=3,
+        )
+        payload = outer
+    else:
+        raise ValueError(f"{path} is not a zoo of version {ZOO_VERSION} (written by export_population)")
+    if not isinstance(payload, dict) or "agents" not in payload:
+        raise ValueError(f"{path} is not a zoo of version {ZOO_VERSION} (written by export_population)")
+    return payload
 
 
 def load_population(path: str | Path) -> Zoo:
     """The zoo written by :func:`export_population`: ready actors and what the run measured of each.
 
     Raises:
-        ValueError: naming the file, if it is not a zoo of this version.
+        ValueError: naming the file, if it is not a zoo of this version, or it does not match the SHA-256 it
+            carries (a corrupted file).
+
+    Warns:
+        UncheckedZooWarning: for a zoo of version 2, which carries no SHA-256 (it loads unchecked).
     """
     path = Path(path)
-    try:
-        payload = torch.load(path, weights_only=False)
-    except Exception as error:
-        raise ValueError(f"{path} cannot be read as a zoo ({type(error).__name__}: {error})") from error
-    if not isinstance(payload, dict) or payload.get("version") != ZOO_VERSION:
-        raise ValueError(f"{path} is not a zoo of version {ZOO_VERSION} (written by export_population)")
+    payload = _read_zoo(path)
     agents = []
     for record in payload["agents"]:
         actor = make_population_actor([record["net"]], payload["action_spec"])
