@@ -162,3 +162,17 @@ def test_a_failing_run_is_reported_after_its_retries_and_the_others_finish(broke
     assert "bad flag: FAILED after 3 attempts" in lines
     assert "study: 1/2 runs done, 1 failed" in lines
     assert report.results[0].status == "finished"
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"num_cpus": "2"}, r"^num_cpus must be a finite float > 0, got '2'"),
+        ({"local_cpus": 2.5}, r"^local_cpus must be a positive int or None, got 2\.5"),
+        ({"address": 6379}, r"^address must be None \(a local cluster\) or a cluster's address"),
+        ({"address": "10.0.0.1:6379", "local_cpus": 2}, r"^local_cpus is for a local cluster"),
+    ],
+)
+def test_ray_backend_refuses_bad_arguments_without_starting_ray(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        RayBackend(**kwargs)

@@ -8,7 +8,7 @@ from pathlib import Path
 from typing import Any, Protocol
 
 from torchrl_htse._cores import usable_cores
-from torchrl_htse._validation import check_positive_int
+from torchrl_htse._validation import check_positive, check_positive_int
 
 from ._execute import Attempt, run_attempt
 from ._spec import RunSpec
@@ -100,18 +100,21 @@ class RayBackend:
         >>> RayBackend(num_cpus=0)
         Traceback (most recent call last):
         ...
-        ValueError: num_cpus must be > 0, got 0
+        ValueError: num_cpus must be a finite float > 0, got 0
     """
 
     def __init__(
         self, address: str | None = None, *, num_cpus: float = 1, local_cpus: int | None = None
     ) -> None:
-        if not num_cpus > 0:
-            raise ValueError(f"num_cpus must be > 0, got {num_cpus!r}")
-        if local_cpus is not None and (address is not None or local_cpus < 1):
+        if address is not None and (not isinstance(address, str) or not address.strip()):
             raise ValueError(
-                f"local_cpus is for a local cluster (no address) and must be >= 1, got {local_cpus!r}"
+                f"address must be None (a local cluster) or a cluster's address ('HOST:PORT' of its head, or "
+                f"'auto'), got {address!r}"
             )
+        check_positive("num_cpus", num_cpus)
+        if local_cpus is not None and address is not None:
+            raise ValueError(f"local_cpus is for a local cluster (no address), got {local_cpus!r}")
+        check_positive_int("local_cpus", local_cpus, allow_none=True)
         self.address = address
         self.num_cpus = num_cpus
         self.local_cpus = local_cpus

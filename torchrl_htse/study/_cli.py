@@ -54,7 +54,8 @@ def backend_from_args(args: argparse.Namespace) -> Backend:
     """The backend the flags of :func:`add_study_arguments` ask for.
 
     Raises:
-        ValueError: naming the flag, for ``--jobs`` with ``--ray`` or ``--num-cpus`` without it.
+        ValueError: naming the flag, for ``--jobs`` with ``--ray``, ``--num-cpus`` without it, a negative
+            ``--retries``, or a value the backend refuses.
 
     Examples:
         >>> parser = add_study_arguments(argparse.ArgumentParser())
@@ -67,6 +68,8 @@ def backend_from_args(args: argparse.Namespace) -> Backend:
         ...
         ValueError: --jobs is for runs on this machine; with --ray, --num-cpus says how many runs share a node
     """
+    if args.retries < 0:
+        raise ValueError(f"--retries must be an int >= 0, got {args.retries}")
     if args.ray is None:
         if args.num_cpus != 1.0:
             raise ValueError("--num-cpus is for --ray; on this machine --jobs says how many runs share it")

@@ -76,13 +76,21 @@ def run_study(
         The :class:`StudyReport`; a failed run is in ``report.failed``, not raised.
 
     Raises:
-        ValueError: if ``retries`` is negative, or existing runs were made with other settings
-            (:meth:`Study.check`).
+        ValueError: if ``retries`` is negative, ``backend`` is not a :class:`Backend`, or existing runs were made
+            with other settings (:meth:`Study.check`).
     """
     if not isinstance(retries, int) or retries < 0:
         raise ValueError(f"retries must be a non-negative integer, got {retries!r}")
     study.check()
     backend = backend if backend is not None else LocalBackend()
+    missing = [
+        m for m in ("__enter__", "__exit__", "capacity", "submit", "describe") if not hasattr(backend, m)
+    ]
+    if missing:
+        raise ValueError(
+            f"backend must be a Backend (LocalBackend, RayBackend or one with {', '.join(missing)}), "
+            f"got {type(backend).__name__}"
+        )
     started = time.perf_counter()
     results: dict[str, RunResult] = {}  # by run name
     errors: dict[str, list[str]] = {spec.name: [] for spec in study.runs}

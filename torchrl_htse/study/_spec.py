@@ -64,8 +64,12 @@ class RunSpec:
     expect: Mapping[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        if not self.name:
-            raise ValueError("name must be a non-empty string")
+        if not isinstance(self.name, str) or not self.name:
+            raise ValueError(f"name must be a non-empty string, got {self.name!r}")
+        if isinstance(self.args, str | bytes):  # tuple("--seed 0") would be its characters
+            raise ValueError(
+                f"args must be a sequence of flags, e.g. ('--seed', '0'), not one string, got {self.args!r}"
+            )
         object.__setattr__(self, "script", Path(self.script))
         object.__setattr__(self, "folder", Path(self.folder).absolute())
         object.__setattr__(self, "args", tuple(str(a) for a in self.args))
@@ -119,6 +123,11 @@ class Study:
     python: str = sys.executable
 
     def __post_init__(self) -> None:
+        if isinstance(self.runs, RunSpec) or not isinstance(self.runs, Sequence):
+            raise ValueError(f"runs must be a sequence of RunSpec, got {type(self.runs).__name__}")
+        wrong = sorted({type(r).__name__ for r in self.runs if not isinstance(r, RunSpec)})
+        if wrong:
+            raise ValueError(f"runs must be a sequence of RunSpec, it holds {', '.join(wrong)}")
         object.__setattr__(self, "runs", tuple(self.runs))
         object.__setattr__(self, "root", Path(self.root).absolute())
         for what, values in (
