@@ -59,6 +59,21 @@ def test_gym_task_refuses_what_it_cannot_build():
         ).validate()
 
 
+def test_gym_task_refuses_discrete_actions_and_kwargs_gymnasium_refuses_naming_them():
+    with pytest.raises(ValueError, match=r"^env: 'CartPole-v1' has discrete actions .* a Box action space"):
+        GymTask("CartPole-v1", position_key="observation").build((1, 1))
+    with pytest.raises(ValueError, match=r"^gym_kwargs: 'Pendulum-v1' refuses \{'bogus': 1\} \(.*bogus"):
+        GymTask("Pendulum-v1", position_key="observation", gym_kwargs={"bogus": 1}).build((1, 1))
+
+
+def test_a_success_key_no_step_has_warns_instead_of_reading_false_silently():
+    env = GymTask("Pendulum-v1", position_key="observation", success_key="sucess").build((1, 1), seed=0)
+    with pytest.warns(UserWarning, match=r"success_key: 'sucess' is not in the info of two steps in a row"):
+        td = env.rollout(3)
+    assert not td["next", "sucess"].any()
+    env.close()
+
+
 def test_gym_task_collects_through_many_partial_resets():
     task = umaze(max_steps=7)
     env = task.build((2, 2), seed=1)

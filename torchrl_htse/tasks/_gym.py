@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import warnings
 from collections.abc import Callable
 from functools import partial
 from typing import Any
@@ -45,8 +46,21 @@ class InfoFlagReader(BaseInfoDictReader):
     def __init__(self, key: str) -> None:
         self.key = key
         self._spec = Composite({key: Unbounded((1,), dtype=torch.bool)})
+        self._misses = 0  # calls in a row whose info lacked the key
+        self._warned = False
 
     def __call__(self, info: dict[str, Any], tensordict: TensorDictBase) -> TensorDictBase:
+        if self.key in info:
+            self._misses = 0
+        else:
+            self._misses += 1
+            if self._misses == 2 and not self._warned:  # a reset may lack it; a reset and a step, a typo?
+                self._warned = True
+                warnings.warn(
+                    f"success_key: {self.key!r} is not in the info of two steps in a row (its keys there: "
+                    f"{sorted(info)}); success reads False where it is missing: check --success-key",
+                    stacklevel=2,
+                )
         tensordict.set(self.key, torch.tensor([bool(info.get(self.key, False))]))
         return tensordict
 
@@ -88,7 +102,17 @@ def make_gym_env(
 ) -> EnvBase:
     """One gymnasium env in the layout the library expects: float ``observation``, ``position``, cut at ``max_steps``."""
     _import_gym_plugins()
-    env = GymEnv(env_id, **(gym_kwargs or {}))
+    try:
+        env = GymEnv(env_id, **(gym_kwargs or {}))
+    except TypeError as error:  # gymnasium.make passes the kwargs to the env's constructor
+        raise ValueError(f"gym_kwargs: {env_id!r} refuses {gym_kwargs or {}} ({error})") from None
+    action_spec = env.action_spec
+    if not action_spec.dtype.is_floating_point:
+        env.close()
+        raise ValueError(
+            f"env: {env_id!r} has discrete actions ({type(action_spec).__name__}, {action_spec.dtype}); the "
+            "policies here are continuous (a TanhNormal in a box): use an id with a Box action space"
+        )
     if success_key is not None:
         env.set_info_dict_reader(InfoFlagReader(success_key))
     obs_keys = [k for k in env.observation_spec.keys(True, True) if k != success_key]
