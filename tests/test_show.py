@@ -139,6 +139,15 @@ def test_show_of_a_corrupted_zoo_exits_non_zero_naming_the_file(tiny_dvd_run, tm
     assert exit_.value.code != 0 and not (tmp_path / "zoo-show").exists()
 
 
+def test_show_refuses_agents_without_a_video_and_an_out_that_is_a_file(tiny_dvd_run, tmp_path):
+    with pytest.raises(SystemExit, match=r"^error: agents chooses the agents of the video: .*--video"):
+        main([str(tiny_dvd_run / "zoo.pt"), "--agents", "1"])  # it was ignored without a word
+    file = tmp_path / "figures"
+    file.write_text("")
+    with pytest.raises(SystemExit, match=r"^error: out must be a folder to write into; .*figures is a file"):
+        main([str(tiny_dvd_run / "zoo.pt"), "--out", str(file)])
+
+
 def test_show_compare_draws_two_runs_in_one_figure_and_prints_both_tables(dvd_run, tiny_dvd_run, capsys):
     path = show_compare(dvd_run, tiny_dvd_run)
     assert path == dvd_run.parent / f"compare-{dvd_run.name}-{tiny_dvd_run.name}" / "compare.png"

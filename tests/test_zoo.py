@@ -191,3 +191,20 @@ def test_a_zoo_is_evaluated_only_on_a_task_whose_shapes_it_was_trained_on(tiny_d
         zoo.evaluate(task=INTERSECTION)
     with pytest.raises(ValueError, match=r"task must be a torchrl_htse\.tasks\.Task, got str"):
         zoo.evaluate(task="maze")
+
+
+def test_zoo_export_refuses_a_zoo_file_for_a_run_and_a_folder_or_unwritable_place_for_out(
+    tiny_dvd_run, tmp_path
+):
+    with pytest.raises(SystemExit, match=r"^error: run_dir must be a run directory; .*zoo\.pt is a file"):
+        main(["export", str(tiny_dvd_run / "zoo.pt")])
+    with pytest.raises(
+        SystemExit, match=r"^error: out must be the zoo file to write, e\.g\. .*; .* is a folder"
+    ):
+        main(["export", str(tiny_dvd_run), "--out", str(tmp_path)])
+    population = make_population(PopulationConfig(num_agents=2, envs_per_agent=1, steps_per_iteration=8))
+    blocked = tmp_path / "a_file"
+    blocked.write_text("")
+    with pytest.raises(ValueError, match=r"a_file/zoo\.pt cannot be written \("):
+        export_population(population, blocked / "zoo.pt", task=POINT, eval_seed=1)
+    population.collector.shutdown()

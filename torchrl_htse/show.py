@@ -272,6 +272,10 @@ def show(
         raise ValueError(f"size must be an int >= 16 (pixels per agent panel), got {size!r}")
     if isinstance(max_frames, bool) or not isinstance(max_frames, int) or max_frames < 2:
         raise ValueError(f"max_frames must be an int >= 2, got {max_frames!r}")
+    if agents is not None and not video:
+        raise ValueError("agents chooses the agents of the video: give video=True (--video) with it")
+    if out is not None and Path(out).exists() and not Path(out).is_dir():
+        raise ValueError(f"out must be a folder to write into; {out} is a file")
     zoo_path, run_dir = _zoo_of(source, iteration)
     if out is None:
         out = run_dir / "show" if source.is_dir() else source.with_name(f"{source.stem}-show")

@@ -88,6 +88,11 @@ def rebuild_population(run_dir: str | Path, iteration: int | None = None) -> Reb
     from torchrl_htse.experiment._rundir import read_json
 
     run_dir = Path(run_dir)
+    if run_dir.is_file():
+        raise ValueError(
+            f"run_dir must be a run directory; {run_dir} is a file (a zoo file is shown as it is: "
+            "python -m torchrl_htse.show ZOO)"
+        )
     saved = read_json(run_dir / "config.json")
     directory = RunDirectory(run_dir.parent, run_dir.name, exact_name=True)
     state = directory.load_checkpoint("last.pt")
@@ -148,6 +153,8 @@ def export_run(run_dir: str | Path, out: str | Path | None = None, *, iteration:
     ``RUN_DIR/zoo-<iteration>.pt``.
     """
     run_dir = Path(run_dir)
+    if out is not None and Path(out).is_dir():
+        raise ValueError(f"out must be the zoo file to write, e.g. {Path(out) / 'zoo.pt'}; {out} is a folder")
     rebuilt = rebuild_population(run_dir, iteration)
     if out is None:
         out = run_dir / ("zoo.pt" if iteration is None else f"zoo-{iteration}.pt")

@@ -218,7 +218,13 @@ def export_population(
         },
         outer,
     )
-    return atomic_write_bytes(path, outer.getvalue())
+    path = Path(path)
+    if path.is_dir():
+        raise ValueError(f"path must be the zoo file to write, e.g. {path / 'zoo.pt'}; {path} is a folder")
+    try:
+        return atomic_write_bytes(path, outer.getvalue())
+    except OSError as error:
+        raise ValueError(f"{path} cannot be written ({error.strerror or error})") from None
 
 
 def _read_zoo(path: Path) -> dict[str, Any]:
