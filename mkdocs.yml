@@ -37,3 +37,4 @@ nav:
   - DPP selection: dpp.md
   - Performance: performance.md
   - Scale-out on Ray: scale-out.md
+  - Bad input and what it says: errors.md
