@@ -1,7 +1,8 @@
-"""HTSE against DvD-PPO and QD-PPO on one task, with the same PPO budget (paper Fig. 3 and its table).
+"""HTSE against the paper's HTSE, DvD-PPO and QD-PPO on one task, with the same PPO budget (paper Fig. 3).
 
 Every seed of every method is one run of its recipe (``recipes/htse_point.py``, ``recipes/dvd_ppo.py``,
-``recipes/qd_ppo.py``, each with ``--env``: any task, ``gym:<id>`` included), run as a
+``recipes/qd_ppo.py``, each with ``--env``: any task, ``gym:<id>`` included; ``HTSE-paper`` is the HTSE recipe
+with ``--no-elitist --no-final-recall --hold-coef 0 --final-iterations 0``), run as a
 :mod:`torchrl_htse.study`: one after the other, ``--jobs 2`` two at a time, or ``--ray [ADDRESS]`` each a
 Ray task (``--num-cpus`` per run) on a cluster or on a local one. Whichever, each run has its own folder:
 
@@ -61,6 +62,7 @@ from _study_cli import exit_on_failed_runs, run_or_exit
 
 from torchrl_htse.comparison import (
     HTSE_FIELDS,
+    HTSE_METHODS,
     METHODS,
     SHARED_FIELDS,
     TASK_OPTIONS,
@@ -223,7 +225,7 @@ def main(argv: list[str] | None = None) -> None:
         if args.checkpoint_interval is not None:
             shared["checkpoint_interval"] = args.checkpoint_interval
         htse = {**shared, **{k: chosen[k] for k in HTSE_FIELDS}}
-        budgets = {method: htse if method == "HTSE" else shared for method in METHODS}
+        budgets = {method: htse if method in HTSE_METHODS else shared for method in METHODS}
         report = run_or_exit(
             lambda: comparison_specs(
                 args.env,

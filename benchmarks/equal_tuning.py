@@ -29,8 +29,8 @@ from _results import write_results
 from _study_cli import exit_on_failed_runs, run_or_exit
 
 from torchrl_htse.comparison import (
-    METHODS,
     PICK_ORDER,
+    TUNING_PREFIX,
     TUNING_SEEDS,
     choice_table,
     pick_cell,
@@ -49,7 +49,7 @@ def aggregate(out_dir: Path, env: str) -> dict[str, dict[str, Any]]:
         RuntimeError: if no method has a finished run.
     """
     choices, commits = {}, set()
-    for method in METHODS:
+    for method in TUNING_PREFIX:
         folder = tuning_dir(out_dir, method, env)
         if not sweep_rows(folder):
             continue

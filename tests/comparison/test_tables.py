@@ -68,7 +68,7 @@ def test_finished_runs_are_read_back_with_their_frames_curve_and_wall_time(tmp_p
     _write_run(tmp_path, "QD-PPO", 0, success=0.25, wall=False)
     (tmp_path / "runs" / "QD-PPO" / "seed1" / "qd-ppo-1").mkdir(parents=True)  # started, not finished
     results = load_comparison(tmp_path)
-    assert {m: sorted(r) for m, r in results.items()} == {"HTSE": [0, 1], "DvD-PPO": [], "QD-PPO": [0]}
+    assert {m: sorted(r) for m, r in results.items()} == {"HTSE": [0, 1], "HTSE-paper": [], "DvD-PPO": [], "QD-PPO": [0]}
     htse = results["HTSE"][1]
     assert htse["iterations"] == [1, 2] and htse["median_return"] == [-20.0, -10.5]
     assert htse["ppo_frames"] == 4 * 2 * 40 * 2 and htse["data_frames"] == 3200

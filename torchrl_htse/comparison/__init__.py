@@ -34,6 +34,8 @@ from ._page import (
 )
 from ._runs import (
     HTSE_FIELDS,
+    HTSE_METHODS,
+    METHOD_SETTINGS,
     METHODS,
     RECIPES,
     SHARED_FIELDS,
@@ -78,7 +80,9 @@ __all__ = [
     "FIGURES",
     "FRONT_COLUMNS",
     "HTSE_FIELDS",
+    "HTSE_METHODS",
     "METHODS",
+    "METHOD_SETTINGS",
     "METRIC_NAMES",
     "PICK_ORDER",
     "RECIPES",

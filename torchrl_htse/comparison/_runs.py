@@ -16,8 +16,18 @@ from typing import Any
 
 from torchrl_htse.study import WALL_TIME, RunSpec, find_run
 
-#: the methods of a comparison, HTSE first: it is tested against each of the others
-METHODS: tuple[str, ...] = ("HTSE", "DvD-PPO", "QD-PPO")
+#: the methods of a comparison, HTSE first: it is tested against each of the others. ``HTSE-paper`` is the
+#: HTSE recipe with the paper's method as written (:data:`METHOD_SETTINGS`), to show what the mechanisms
+#: added since (elitist selection, the final recall, the hold) bring
+METHODS: tuple[str, ...] = ("HTSE", "HTSE-paper", "DvD-PPO", "QD-PPO")
+#: the methods that run the HTSE recipe (with its data policy's and embedding model's budget, :data:`HTSE_FIELDS`)
+HTSE_METHODS: tuple[str, ...] = ("HTSE", "HTSE-paper")
+#: config fields a method sets over its recipe's and task's defaults (passed as flags, checked on resume):
+#: HTSE-paper selects among the current agents only, recalls nothing, holds nothing and selects every M
+#: iterations up to the end (paper Sec. III-B)
+METHOD_SETTINGS: dict[str, dict[str, Any]] = {
+    "HTSE-paper": {"elitist": False, "final_recall": False, "hold_coef": 0.0, "final_iterations": 0},
+}
 #: the population budget every method gets, as recipe config fields
 SHARED_FIELDS: tuple[str, ...] = (
     "num_agents",
@@ -37,7 +47,12 @@ HTSE_FIELDS: tuple[str, ...] = (
 )
 #: the recipe of each method, a script in the repository's ``recipes/``; each takes ``--env`` and the task's
 #: gym options
-RECIPES: dict[str, str] = {"HTSE": "htse_point.py", "DvD-PPO": "dvd_ppo.py", "QD-PPO": "qd_ppo.py"}
+RECIPES: dict[str, str] = {
+    "HTSE": "htse_point.py",
+    "HTSE-paper": "htse_point.py",
+    "DvD-PPO": "dvd_ppo.py",
+    "QD-PPO": "qd_ppo.py",
+}
 #: the options that say which task ``--env`` is (passed to every recipe as they are)
 TASK_OPTIONS: tuple[str, ...] = ("position_key", "success_key", "max_steps", "gym_kwargs")
 
@@ -70,15 +85,19 @@ def htse_budget(env: str, task_options: Mapping[str, Any] | None = None) -> dict
 
 
 def budget_flags(values: Mapping[str, Any]) -> list[str]:
-    """Config fields as recipe flags.
+    """Config fields as recipe flags (a bool as ``--name`` or ``--no-name``).
 
     Examples:
-        >>> budget_flags({"num_agents": 4, "gae_lambda": 0.95})
-        ['--num-agents', '4', '--gae-lambda', '0.95']
+        >>> budget_flags({"num_agents": 4, "gae_lambda": 0.95, "elitist": False})
+        ['--num-agents', '4', '--gae-lambda', '0.95', '--no-elitist']
     """
     out: list[str] = []
     for name, value in values.items():
-        out += [f"--{name.replace('_', '-')}", str(value)]
+        flag = name.replace("_", "-")
+        if isinstance(value, bool):
+            out.append(f"--{flag}" if value else f"--no-{flag}")
+        else:
+            out += [f"--{flag}", str(value)]
     return out
 
 
@@ -109,8 +128,9 @@ def comparison_specs(
         seeds: seeds ``0 .. seeds - 1`` of every method.
         methods: the methods to run, of :data:`METHODS` (in that order whatever the order given).
         budgets: each method's budget, config fields (:data:`SHARED_FIELDS`, and :data:`HTSE_FIELDS` for
-            HTSE): its flags, and what an existing run's config must hold (one made with another budget is
-            refused by :meth:`~torchrl_htse.study.Study.check`).
+            :data:`HTSE_METHODS`): its flags, and what an existing run's config must hold (one made with another
+            budget is refused by :meth:`~torchrl_htse.study.Study.check`); :data:`METHOD_SETTINGS` are added
+            to both.
         out_dir: the comparison's folder.
 
     Keyword Args:
@@ -145,12 +165,13 @@ def comparison_specs(
             f"{method} seed {seed}",
             Path(recipes) / RECIPES[method],
             seed_dir(out_dir, method, seed),
-            args=(*extra, "--seed", str(seed), *budget_flags(budgets[method])),
-            expect=budgets[method],
+            args=(*extra, "--seed", str(seed), *budget_flags({**budgets[method], **settings})),
+            expect={**budgets[method], **settings},
         )
         for seed in range(seeds)
         for method in METHODS
         if method in methods
+        for settings in [METHOD_SETTINGS.get(method, {})]
     ]
 
 

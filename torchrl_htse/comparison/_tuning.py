@@ -17,7 +17,7 @@ from typing import Any
 
 from torchrl_htse.study import RunSpec, check_grid_fields, sweep_specs
 
-from ._runs import METHODS, RECIPES, SHARED_FIELDS, budget_flags, htse_budget
+from ._runs import RECIPES, SHARED_FIELDS, budget_flags, htse_budget
 
 #: the tuning seeds: none of them is a seed of the comparison (0 .. seeds - 1)
 TUNING_SEEDS: tuple[int, ...] = (100, 101)
@@ -31,7 +31,7 @@ def tuning_dir(out_dir: Path, method: str, env: str) -> Path:
     """The folder of one method's sweep.
 
     Raises:
-        ValueError: if ``method`` is not one of :data:`~torchrl_htse.comparison.METHODS`.
+        ValueError: if ``method`` is not one tuned (:data:`TUNING_PREFIX`: HTSE-paper runs HTSE's settings).
 
     Examples:
         >>> tuning_dir(Path("tuning_maze"), "DvD-PPO", "maze").as_posix()
@@ -89,7 +89,7 @@ def tuning_specs(
     """
     budget = tuning_budget(env, extra)
     out = []
-    for method in METHODS:
+    for method in TUNING_PREFIX:  # HTSE-paper runs HTSE's tuned settings
         script = Path(recipes) / RECIPES[method]
         check_grid_fields(script, grid)
         own = [*budget_flags(budget), *extra, *(htse_extra if method == "HTSE" else ())]
