@@ -1,4 +1,4 @@
-"""benchmarks/compare.py end to end: two seeds of the three methods with a tiny budget, then the table alone.
+"""benchmarks/compare.py end to end: two seeds of three methods with a tiny budget, then the table alone.
 
 What it calls (reading runs, statistics, tables, pages) is tested in ``tests/comparison/`` and ``tests/study/``.
 """
@@ -18,6 +18,10 @@ TINY = [
     "--data-frames", "3200", "--data-envs", "16", "--embedding-steps", "5", "--embedding-hidden", "16",
     "--num-keep", "2", "--selection-interval", "2",
 ]  # fmt: skip
+
+
+#: the methods run end to end here; HTSE-paper is the HTSE recipe with four flags (tests/comparison/test_runs.py)
+RUN = ("--methods", "HTSE", "DvD-PPO", "QD-PPO")
 
 
 def run_script(name: str, *args: str) -> subprocess.CompletedProcess:
@@ -45,14 +49,14 @@ def table_cells(out: Path, table: int = 0) -> dict[str, list[str]]:
 
 def test_compare_runs_every_method_and_aggregates(tmp_path):
     out = tmp_path / "compare_point"
-    result = run_compare("--seeds", "2", "--jobs", "2", "--out-dir", str(out), *TINY)
+    result = run_compare("--seeds", "2", "--jobs", "2", "--out-dir", str(out), *TINY, *RUN)
     assert result.returncode == 0, result.stdout[-2000:] + result.stderr[-3000:]
     assert "up to 2 runs at a time" in (out / "table.md").read_text()
     for name in ["median_agent_curve.png", "best5_trajectories.png", "table.md", "compare.json"]:
         assert (out / name).exists(), name
 
     rows = table_cells(out)
-    assert list(rows) == ["HTSE", "HTSE-paper", "DvD-PPO", "QD-PPO"]
+    assert list(rows) == ["HTSE", "DvD-PPO", "QD-PPO"]
     for method, cells in rows.items():
         seeds, median, success = cells[:3]
         assert seeds == "2", method
@@ -62,14 +66,14 @@ def test_compare_runs_every_method_and_aggregates(tmp_path):
             assert low <= float(mean) <= high, (method, cell)
     # same PPO budget (4 agents x 2 envs x 40 steps x 2 iterations); HTSE's data-policy frames on top
     assert rows["DvD-PPO"][-1] == rows["QD-PPO"][-1] == "640"
-    assert rows["HTSE"][-1] == rows["HTSE-paper"][-1] == "3,840 (640 PPO + 3,200 data policy)"
+    assert rows["HTSE"][-1] == "3,840 (640 PPO + 3,200 data policy)"
 
     tests = table_cells(out, 1)
-    assert set(tests) == {f"{m} vs {b}" for m in ("success_rate", "routes_successful", "qd_score") for b in ("HTSE-paper", "DvD-PPO", "QD-PPO")}  # fmt: skip
+    assert set(tests) == {f"{m} vs {b}" for m in ("success_rate", "routes_successful", "qd_score") for b in ("DvD-PPO", "QD-PPO")}  # fmt: skip
     assert all(cells[-1] in ("yes", "no") and 0 < float(cells[-2]) <= 1 for cells in tests.values())
 
     routes = table_cells(out, 2)  # route classes among the agents at the goal, per method
-    assert list(routes) == ["HTSE", "HTSE-paper", "DvD-PPO", "QD-PPO"]
+    assert list(routes) == ["HTSE", "DvD-PPO", "QD-PPO"]
     payload = json.loads((out / "compare.json").read_text())
     for row in payload["results"]:
         reached = [
@@ -86,8 +90,8 @@ def test_compare_runs_every_method_and_aggregates(tmp_path):
     assert payload["commit"] and payload["command"].startswith("python benchmarks/compare.py --seeds 2")
     recorded = {json.loads((out / run / "summary.json").read_text())["commit"] for r in payload["results"] for run in r["runs"]}  # fmt: skip
     assert recorded == {payload["commit"]} == {c for r in payload["results"] for c in r["commits"].values()}
-    assert len(payload["tests"]) == 9 and all(row["configs"] for row in payload["results"])
-    assert [row["method"] for row in payload["results"]] == ["HTSE", "HTSE-paper", "DvD-PPO", "QD-PPO"]
+    assert len(payload["tests"]) == 6 and all(row["configs"] for row in payload["results"])
+    assert [row["method"] for row in payload["results"]] == ["HTSE", "DvD-PPO", "QD-PPO"]
     assert all(row["seeds"] == [0, 1] for row in payload["results"])
 
     # the results page: the table, what is significant in words, the figures; a task not compared says so
@@ -99,8 +103,7 @@ def test_compare_runs_every_method_and_aggregates(tmp_path):
     page = (tmp_path / "README.md").read_text()
     assert f"Runs at commit `{payload['commit']}`" in page and (out / "table.md").read_text().strip() in page
     assert (
-        page.count("- against HTSE-paper (2 and 2 seeds): ")
-        == page.count("- against DvD-PPO (2 and 2 seeds): ")
+        page.count("- against DvD-PPO (2 and 2 seeds): ")
         == page.count("- against QD-PPO (2 and 2 seeds): ")
         == 1
     )
@@ -116,27 +119,26 @@ def test_compare_runs_every_method_and_aggregates(tmp_path):
     )
     assert [line.split(" | ")[0] for line in front.splitlines() if line.startswith("| ")][1:] == [
         "| HTSE",
-        "| HTSE-paper",
         "| DvD-PPO",
         "| QD-PPO",
     ] and f"commit `{payload['commit']}`" in front
 
     # finished runs are skipped, not run again; a budget that differs from theirs is refused
-    again = run_compare("--seeds", "2", "--out-dir", str(out), *TINY)
-    assert again.returncode == 0 and again.stdout.count("done already") == 8, again.stdout
+    again = run_compare("--seeds", "2", "--out-dir", str(out), *TINY, *RUN)
+    assert again.returncode == 0 and again.stdout.count("done already") == 6, again.stdout
     # --methods runs only those methods; the table still shows every method with finished runs
     dvd_only = run_compare("--seeds", "3", "--methods", "DvD-PPO", "--out-dir", str(out), *TINY)
     assert dvd_only.returncode == 0, dvd_only.stderr[-3000:]
     assert dvd_only.stdout.count("done already") == 2 and "DvD-PPO seed 2: running" in dvd_only.stdout
     assert "HTSE seed 2" not in dvd_only.stdout and "QD-PPO seed 2" not in dvd_only.stdout
-    assert [cells[0] for cells in table_cells(out).values()] == ["2", "2", "3", "2"]
-    other = run_compare("--seeds", "1", "--out-dir", str(out), *TINY, "--iterations", "3")
+    assert [cells[0] for cells in table_cells(out).values()] == ["2", "3", "2"]
+    other = run_compare("--seeds", "1", "--out-dir", str(out), *TINY, "--iterations", "3", *RUN)
     assert other.returncode != 0 and "another budget" in other.stderr
 
     (out / "table.md").unlink()
     table = run_compare("--table-only", "--out-dir", str(out))
     assert table.returncode == 0, table.stderr[-3000:]
-    assert list(table_cells(out)) == ["HTSE", "HTSE-paper", "DvD-PPO", "QD-PPO"]
+    assert list(table_cells(out)) == ["HTSE", "DvD-PPO", "QD-PPO"]
     refreshed = json.loads((out / "compare.json").read_text())
     assert refreshed["command"].startswith("python benchmarks/compare.py --seeds 3 --methods DvD-PPO")
     assert [c.split(" --out-dir")[0] for c in refreshed["commands"]] == [

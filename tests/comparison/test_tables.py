@@ -31,12 +31,14 @@ BUDGET = {
 }
 
 
-def _fake_run(success: float, before_recall: float | None) -> dict:
+def _fake_run(success: float, recalled: float | None = None) -> dict:
+    """A run read back: its trained population at ``success``; ``recalled``: the success after a final recall."""
     final = {key: success for key, _ in TABLE_METRICS}
+    after = success if recalled is None else recalled
     return {
-        "summary": {"final": final, "reached_goal": [success > 0]},
-        "config": {"final_recall": before_recall is not None},
-        "before_recall": before_recall,
+        "summary": {"final": {**final, "success_rate": after}, "reached_goal": [after > 0]},
+        "trained": {"final": final, "routes": None, "reached_goal": [success > 0]},
+        "config": {"final_recall": recalled is not None},
         "wall_time_s": 1.0,
         "process_wall_time": True,
         "ppo_frames": 10,
@@ -68,14 +70,20 @@ def test_finished_runs_are_read_back_with_their_frames_curve_and_wall_time(tmp_p
     _write_run(tmp_path, "QD-PPO", 0, success=0.25, wall=False)
     (tmp_path / "runs" / "QD-PPO" / "seed1" / "qd-ppo-1").mkdir(parents=True)  # started, not finished
     results = load_comparison(tmp_path)
-    assert {m: sorted(r) for m, r in results.items()} == {"HTSE": [0, 1], "HTSE-paper": [], "DvD-PPO": [], "QD-PPO": [0]}
+    assert {m: sorted(r) for m, r in results.items()} == {
+        "HTSE": [0, 1],
+        "HTSE-paper": [],
+        "DvD-PPO": [],
+        "QD-PPO": [0],
+    }
     htse = results["HTSE"][1]
     assert htse["iterations"] == [1, 2] and htse["median_return"] == [-20.0, -10.5]
     assert htse["ppo_frames"] == 4 * 2 * 40 * 2 and htse["data_frames"] == 3200
     assert (htse["wall_time_s"], htse["process_wall_time"]) == (42.0, True), "the study's whole process"
     qd = results["QD-PPO"][0]
     assert (qd["wall_time_s"], qd["process_wall_time"]) == (5.0, False), "the recipe's own, without a study"
-    assert qd["data_frames"] == 0 and qd["before_recall"] is None
+    assert qd["data_frames"] == 0 and qd["trained"]["final"]["success_rate"] == 0.25
+    assert htse["trained"]["final"]["median_return"] == -10.5, "the last evaluation's"
     assert run_commits(results) == ["abc1234"]
     rows = comparison_rows(results)
     json_rows = comparison_json_rows(results, rows, tmp_path)
@@ -96,7 +104,7 @@ def test_a_comparison_without_runs_or_with_two_budgets_is_refused(tmp_path):
 
 
 def test_rows_give_the_mean_and_its_bootstrap_interval_over_seeds():
-    results = {"HTSE": {s: _fake_run(rate, None) for s, rate in enumerate([0.2, 0.4, 0.9])}, "QD-PPO": {}}
+    results = {"HTSE": {s: _fake_run(rate) for s, rate in enumerate([0.2, 0.4, 0.9])}, "QD-PPO": {}}
     (row,) = comparison_rows(results)
     cell = row["success_rate"]
     assert cell["mean"] == pytest.approx(0.5) and cell["low"] < 0.5 < cell["high"]
@@ -105,22 +113,29 @@ def test_rows_give_the_mean_and_its_bootstrap_interval_over_seeds():
     assert row["total_frames"] == {"mean": 10.0, "std": 0.0} and row["seeds_with_success"] == 3
 
 
-def test_the_table_says_what_the_population_held_before_a_final_recall():
+def test_the_table_reports_the_trained_population_and_says_what_a_final_recall_added():
     results = {
-        "HTSE": {0: _fake_run(0.1, 0.0), 1: _fake_run(0.2, 0.1), 2: _fake_run(0.0, 0.0)},
-        "DvD-PPO": {0: _fake_run(0.1, None)},
+        "HTSE": {0: _fake_run(0.0, 0.1), 1: _fake_run(0.1, 0.2), 2: _fake_run(0.0, 0.0)},
+        "DvD-PPO": {0: _fake_run(0.1)},
     }
     rows = comparison_rows(results)
-    assert rows[0]["before_recall"]["seeds_with_success"] == 1 and rows[1]["before_recall"] is None
+    assert rows[0]["success_rate"]["mean"] == pytest.approx(0.1 / 3), (
+        "the trained population, not the recalled"
+    )
+    assert rows[0]["seeds_with_success"] == 1
+    assert rows[0]["recalled"]["seeds_with_success"] == 2 and rows[1]["recalled"] is None
     table = comparison_table(rows, "maze")
-    assert "HTSE's final population is the one after its final recall" in table
-    assert "had 0.03 of its agents at the goal on average, and an agent at the goal in 1 of 3 runs" in table
-    assert "DvD-PPO's final population" not in table
+    assert "the table is its trained population before it" in table
+    assert (
+        "After it, 0.10 of the agents were at the goal on average, and an agent at the goal in 2 of 3 runs"
+        in table
+    )
+    assert "DvD-PPO ends with" not in table
 
 
 def test_the_table_has_a_collision_column_only_where_some_run_has_one():
-    run = _fake_run(0.5, None)
-    without = dict(run, summary={**run["summary"], "final": {"success_rate": 0.5}})
+    run = _fake_run(0.5)
+    without = dict(run, trained={**run["trained"], "final": {"success_rate": 0.5}})
     assert "collision rate" in comparison_table(comparison_rows({"HTSE": {0: run}}), "intersection")
     assert "collision rate" not in comparison_table(comparison_rows({"HTSE": {0: without}}), "point")
     with pytest.raises(ValueError, match="jobs and nodes must be at least 1"):
@@ -129,9 +144,9 @@ def test_the_table_has_a_collision_column_only_where_some_run_has_one():
 
 def test_htse_is_tested_against_each_baseline_where_both_have_two_seeds():
     results = {
-        "HTSE": {s: _fake_run(1.0, None) for s in range(5)},
-        "DvD-PPO": {s: _fake_run(0.0, None) for s in range(5)},
-        "QD-PPO": {0: _fake_run(0.0, None)},  # one seed: nothing to test
+        "HTSE": {s: _fake_run(1.0) for s in range(5)},
+        "DvD-PPO": {s: _fake_run(0.0) for s in range(5)},
+        "QD-PPO": {0: _fake_run(0.0)},  # one seed: nothing to test
     }
     tests = significance_rows(results)
     assert {(t["baseline"], t["metric"]) for t in tests} == {
@@ -204,3 +219,27 @@ def test_the_comparison_runs_every_method_seed_by_seed_at_its_budget(tmp_path):
         comparison_specs("point", 1, ["PPO"], budgets, tmp_path, recipes=Path("recipes"))
     with pytest.raises(ValueError, match=r"budgets: no budget for \['QD-PPO'\]"):
         comparison_specs("point", 1, ["QD-PPO"], {"HTSE": htse}, tmp_path, recipes=Path("recipes"))
+
+
+def test_a_recalled_run_is_reported_by_its_trained_population(tmp_path):
+    run = _write_run(
+        tmp_path, "HTSE", 0, success=0.5, budget={**BUDGET, "iterations": 10, "final_recall": True}
+    )
+    # the recall brought an agent at the goal back; the trained population had none at the last evaluation
+    (run / "eval.csv").write_text(
+        "iteration,eval/median_return,eval/success_rate,post/success_rate\n"
+        "5,-20.0,0.25,0.25\n9,-15.0,0.5,0.5\n10,-12.0,0.0,0.5\n"
+    )
+    timeline = ["iteration,phase,agent,return,success,route,born,origin,kept_at,z"]
+    timeline += [f"9,eval,{a},-1.0,{int(a == 0)},above,0,initial,,{a}" for a in range(2)]
+    timeline += [f"10,eval,{a},-1.0,0,below,0,initial,,{a}" for a in range(2)]
+    timeline += [f"10,recall,{a},-1.0,{int(a == 0)},above,0,initial,,{a}" for a in range(2)]
+    (run / "timeline.csv").write_text("\n".join(timeline) + "\n")
+    (row,) = [r for r in comparison_rows(load_comparison(tmp_path)) if r["method"] == "HTSE"]
+    assert row["success_rate"]["mean"] == 0.0 and row["median_return"]["mean"] == -12.0
+    assert row["seeds_with_success"] == 0 and row["successful_routes"] == {}, (
+        "the trained agents, not the recalled"
+    )
+    assert row["recalled"] == {"runs": 1, "success_rate": {"mean": 0.5, "std": 0.0}, "seeds_with_success": 1}
+    # iterations 9 and 10 are the last 20% of 10: one of their two evaluations had an agent at the goal
+    assert row["last_evaluations_with_success"] == {"median": 0.5, "values": [0.5]}

@@ -15,7 +15,7 @@ run under ``<out_dir>/runs/<method>/seed<s>/``. This package reads those runs ba
   the same sweep.
 
     >>> from torchrl_htse.comparison import comparison_rows, significance_rows
-    >>> run = lambda rate: {"summary": {"final": {"success_rate": rate}}, "config": {}, "before_recall": None,
+    >>> run = lambda rate: {"summary": {"final": {"success_rate": rate}}, "config": {},
     ...                     "wall_time_s": 1.0, "process_wall_time": True, "ppo_frames": 10, "data_frames": 0}
     >>> results = {"HTSE": {s: run(0.6 + s / 10) for s in range(5)}, "QD-PPO": {s: run(0.1) for s in range(5)}}
     >>> [round(row["success_rate"]["mean"], 2) for row in comparison_rows(results)]
@@ -48,7 +48,7 @@ from ._runs import (
     load_run,
     run_commits,
     seed_dir,
-    trained_before_recall,
+    trained_population,
 )
 from ._tables import (
     TABLE_METRICS,
@@ -116,7 +116,7 @@ __all__ = [
     "significance_sentences",
     "significance_table",
     "successful_routes",
-    "trained_before_recall",
+    "trained_population",
     "tuning_budget",
     "tuning_dir",
     "tuning_specs",

@@ -14,6 +14,7 @@ from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+from torchrl_htse.experiment import TIMELINE, read_timeline
 from torchrl_htse.study import WALL_TIME, RunSpec, find_run
 
 #: the methods of a comparison, HTSE first: it is tested against each of the others. ``HTSE-paper`` is the
@@ -182,21 +183,65 @@ def _read_csv(path: Path) -> list[dict[str, float]]:
         return [{k: float(v) for k, v in row.items() if v not in ("", None)} for row in csv.DictReader(f)]
 
 
-def trained_before_recall(config: Mapping[str, Any], evals: Sequence[Mapping[str, float]]) -> float | None:
-    """The success rate of the trained population at the end, where the run's final population is the one
-    after HTSE's final recall (``final_recall``); None for every other run.
+#: the share of a run's last iterations whose evaluations :func:`trained_population` counts
+LAST_SHARE = 0.2
 
-    The last ``eval.csv`` row holds the trained population in ``eval/`` and the recalled one in ``post/``.
+
+def trained_population(
+    config: Mapping[str, Any],
+    summary: Mapping[str, Any],
+    evals: Sequence[Mapping[str, float]],
+    timeline: Sequence[Mapping[str, Any]] | None,
+) -> dict[str, Any]:
+    """What the trained population holds at the end of a run, whatever came after its training (a final recall).
+
+    Args:
+        config: the run's ``config.json``.
+        summary: its ``summary.json``.
+        evals: its ``eval.csv`` rows.
+        timeline: its ``timeline.csv`` rows (:func:`~torchrl_htse.experiment.read_timeline`), None without one.
+
+    Returns:
+        ``final``: the metrics of the last ``eval.csv`` row's ``eval/`` columns (over the summary's ``final``
+        for a run without a recall, whose final population is the trained one); ``routes`` and ``reached_goal``: per agent at the last
+        evaluation (from the timeline; the summary's where the run recalled nothing; None where unknown);
+        ``last_evaluations_with_success``: the share of the evaluations in the last :data:`LAST_SHARE` of
+        the iterations with an agent at the goal (None without success); ``retention``: successful route
+        classes at the end over those ever seen at an evaluation (the summary's).
 
     Examples:
-        >>> trained_before_recall({"final_recall": True}, [{"eval/success_rate": 0.0, "post/success_rate": 0.1}])
-        0.0
-        >>> trained_before_recall({}, [{"eval/success_rate": 0.2}]) is None
-        True
+        >>> evals = [{"iteration": i, "eval/success_rate": s, "post/success_rate": 0.5}
+        ...          for i, s in [(80, 0.0), (90, 0.1), (100, 0.0)]]
+        >>> timeline = [{"iteration": 100, "phase": "eval", "success": ok, "route": r}
+        ...             for ok, r in [(False, "a"), (False, "b")]]
+        >>> out = trained_population({"iterations": 100, "final_recall": True}, {"final": {}}, evals, timeline)
+        >>> out["final"], out["reached_goal"], out["last_evaluations_with_success"]
+        ({'success_rate': 0.0}, [False, False], 0.5)
     """
-    if not config.get("final_recall") or not evals or "eval/success_rate" not in evals[-1]:
-        return None
-    return evals[-1]["eval/success_rate"]
+    last = evals[-1] if evals else {}
+    trained = {k.removeprefix("eval/"): v for k, v in last.items() if k.startswith("eval/")}
+    recalled = bool(config.get("final_recall"))
+    # without a recall the summary's final population is the trained one (the eval row may hold fewer metrics)
+    final = trained if recalled else {**summary["final"], **trained}
+    routes = reached = None
+    if timeline:
+        at_end = [r for r in timeline if r["phase"] == "eval"]
+        if at_end:
+            end = max(r["iteration"] for r in at_end)
+            rows = [r for r in at_end if r["iteration"] == end]
+            if all(r["success"] is not None and r["route"] is not None for r in rows):
+                routes, reached = [r["route"] for r in rows], [bool(r["success"]) for r in rows]
+    elif not recalled:
+        routes, reached = summary.get("routes"), summary.get("reached_goal")
+    cutoff = (1 - LAST_SHARE) * config.get("iterations", 0)
+    tail = [r["eval/success_rate"] for r in evals if r["iteration"] > cutoff and "eval/success_rate" in r]
+    return {
+        "final": final,
+        "routes": routes,
+        "reached_goal": reached,
+        "last_evaluations_with_success": sum(v > 0 for v in tail) / len(tail) if tail else None,
+        "retention": summary.get("retention"),
+    }
 
 
 def load_run(run: Path) -> Run:
@@ -206,8 +251,9 @@ def load_run(run: Path) -> Run:
         run: a recipe's run directory, with ``config.json`` and ``summary.json``.
 
     Returns:
-        ``{"run", "config", "summary", "wall_time_s", "process_wall_time", "iterations", "median_return",
-        "before_recall", "ppo_frames", "data_frames"}``: the wall time is the whole process's (the study's
+        ``{"run", "config", "summary", "trained", "wall_time_s", "process_wall_time", "iterations",
+        "median_return", "ppo_frames", "data_frames"}`` (``trained``: :func:`trained_population`,
+        what the tables report): the wall time is the whole process's (the study's
         ``wall_time.json`` beside the run directory, ``process_wall_time`` True) where there is one, else
         the recipe's own, which starts at its population's training.
 
@@ -220,6 +266,7 @@ def load_run(run: Path) -> Run:
     config = json.loads((run / "config.json").read_text())
     summary = json.loads((run / "summary.json").read_text())
     evals = _read_csv(run / "eval.csv")
+    timeline = read_timeline(run / TIMELINE) if (run / TIMELINE).exists() else None
     ppo_frames = (
         config["iterations"] * config["num_agents"] * config["envs_per_agent"] * config["steps_per_iteration"]
     )
@@ -236,9 +283,9 @@ def load_run(run: Path) -> Run:
         else summary["wall_time_s"],
         "process_wall_time": wall.exists(),
         "summary": summary,
+        "trained": trained_population(config, summary, evals, timeline),
         "iterations": [int(row["iteration"]) for row in evals],
         "median_return": [row["eval/median_return"] for row in evals],
-        "before_recall": trained_before_recall(config, evals),
         "ppo_frames": ppo_frames,
         "data_frames": data_frames,
     }

@@ -44,8 +44,27 @@ def markdown_cell(text: str) -> str:
     return text.replace("|", "\\|")
 
 
+def trained(run: Run) -> Mapping[str, Any]:
+    """What a run's trained population holds at the end (``run["trained"]``, see
+    :func:`~torchrl_htse.comparison.trained_population`); a run given without it is read from its summary.
+
+    Examples:
+        >>> trained({"summary": {"final": {"success_rate": 0.5}}})["final"]
+        {'success_rate': 0.5}
+    """
+    if "trained" in run:
+        return run["trained"]
+    summary = run["summary"]
+    return {
+        "final": summary.get("final", {}),
+        "routes": summary.get("routes"),
+        "reached_goal": summary.get("reached_goal"),
+    }
+
+
 def _final(runs: Mapping[int, Run], metric: str) -> list[float]:
-    return [r["summary"]["final"][metric] for r in runs.values() if metric in r["summary"]["final"]]
+    finals = [trained(r)["final"] for r in runs.values()]
+    return [f[metric] for f in finals if metric in f]
 
 
 def significance_rows(results: Results, level: float = 0.05) -> list[dict[str, Any]]:
@@ -95,7 +114,8 @@ def significance_rows(results: Results, level: float = 0.05) -> list[dict[str, A
 def successful_routes(summary: Mapping[str, Any]) -> list[str] | None:
     """The route classes (styles on the intersection) of a run's agents at the goal at the end, or None.
 
-    None where the task has no routes or no success test, or the summary predates ``reached_goal``.
+    ``summary`` holds per agent ``routes`` and ``reached_goal`` (a run's :func:`trained` population, or its
+    ``summary.json``). None where the task has no routes or no success test, or the run predates them.
 
     Examples:
         >>> successful_routes({"routes": ["above", "below", "above"], "reached_goal": [True, False, True]})
@@ -120,7 +140,7 @@ def route_seed_counts(runs: Mapping[int, Run], *, together: bool = False) -> dic
         >>> route_seed_counts(runs), route_seed_counts(runs, together=True)
         ({'rush': 2, 'wait': 1}, {'rush': 1, 'rush + wait': 1})
     """
-    per_seed = [successful_routes(r["summary"]) for r in runs.values()]
+    per_seed = [successful_routes(trained(r)) for r in runs.values()]
     if any(routes is None for routes in per_seed):
         return None
     counts: dict[str, int] = {}
@@ -141,7 +161,7 @@ def comparison_rows(results: Results) -> list[dict[str, Any]]:
     Examples:
         >>> def run(rate):
         ...     return {"summary": {"final": {"success_rate": rate}}, "config": {"num_agents": 4},
-        ...             "before_recall": None, "wall_time_s": 60.0, "process_wall_time": True,
+        ...             "wall_time_s": 60.0, "process_wall_time": True,
         ...             "ppo_frames": 640, "data_frames": 0}
         >>> row = comparison_rows({"HTSE": {0: run(0.5), 1: run(0.7)}, "QD-PPO": {}})[0]
         >>> row["method"], row["seeds"], round(row["success_rate"]["mean"], 2), row["qd_score"]
@@ -164,17 +184,23 @@ def comparison_rows(results: Results) -> list[dict[str, Any]]:
         row["successful_routes"] = route_seed_counts(runs)
         row["successful_route_sets"] = route_seed_counts(runs, together=True)
         row["seeds_with_success"] = sum(
-            bool(r["summary"].get("reached_goal") and any(r["summary"]["reached_goal"]))
-            for r in runs.values()
+            bool(trained(r).get("reached_goal") and any(trained(r)["reached_goal"])) for r in runs.values()
         )
-        before = [r["before_recall"] for r in runs.values() if r.get("before_recall") is not None]
-        row["before_recall"] = (
+        for key in ("retention", "last_evaluations_with_success"):
+            values = [trained(r).get(key) for r in runs.values()]
+            values = [v for v in values if v is not None]
+            row[key] = None if not values else {"median": float(np.median(values)), "values": values}
+        recalled = [r for r in runs.values() if r["config"].get("final_recall")]
+        row["recalled"] = (
             None
-            if not before
+            if not recalled
             else {
-                "runs": len(before),
-                "success_rate": _mean_std(before),
-                "seeds_with_success": sum(v > 0 for v in before),
+                "runs": len(recalled),
+                "success_rate": _mean_std([r["summary"]["final"]["success_rate"] for r in recalled]),
+                "seeds_with_success": sum(
+                    bool(r["summary"].get("reached_goal") and any(r["summary"]["reached_goal"]))
+                    for r in recalled
+                ),
             }
         )
         row["wall_time_s"] = _mean_std([r["wall_time_s"] for r in runs.values()])
@@ -187,6 +213,11 @@ def comparison_rows(results: Results) -> list[dict[str, Any]]:
         row["process_wall_time"] = all(r["process_wall_time"] for r in runs.values())
         rows.append(row)
     return rows
+
+
+def _median(cell: Mapping[str, Any] | None) -> str:
+    """``median (n runs)`` of a cell :func:`comparison_rows` keeps as values, ``n/a`` without."""
+    return "n/a" if cell is None else f"{cell['median']:.2f} ({len(cell['values'])} runs)"
 
 
 def format_interval(cell: Mapping[str, float] | None, digits: int) -> str:
@@ -280,11 +311,11 @@ def comparison_table(rows: Sequence[Mapping[str, Any]], env: str, jobs: int = 1,
     Examples:
         >>> def run(rate):
         ...     return {"summary": {"final": {"success_rate": rate}}, "config": {"iterations": 2},
-        ...             "before_recall": None, "wall_time_s": 60.0, "process_wall_time": True,
+        ...             "wall_time_s": 60.0, "process_wall_time": True,
         ...             "ppo_frames": 640, "data_frames": 0}
         >>> table = comparison_table(comparison_rows({"QD-PPO": {0: run(0.5), 1: run(0.7)}}), "point")
         >>> print(table.splitlines()[2])
-        | QD-PPO | 2 | n/a | 0.60 [0.50, 0.70] | n/a / n/a | n/a | n/a | n/a | 60 ± 0 | 640 |
+        | QD-PPO | 2 | n/a | 0.60 [0.50, 0.70] | n/a / n/a | n/a | n/a | n/a | n/a | n/a | 60 ± 0 | 640 |
     """
     if jobs < 1 or nodes < 1:
         raise ValueError(f"jobs and nodes must be at least 1, got jobs={jobs}, nodes={nodes}")
@@ -297,6 +328,8 @@ def comparison_table(rows: Sequence[Mapping[str, Any]], env: str, jobs: int = 1,
         "QD-score",
         "coverage",
         "Vendi score",
+        "retention (median)",
+        "evaluations with an agent at the goal, last 20% (median)",
         "wall time (s)",
         "frames",
     ]
@@ -314,6 +347,8 @@ def comparison_table(rows: Sequence[Mapping[str, Any]], env: str, jobs: int = 1,
             format_interval(row["qd_score"], 0),
             format_interval(row["coverage"], 3),
             format_interval(row["vendi_score"], 2),
+            _median(row.get("retention")),
+            _median(row.get("last_evaluations_with_success")),
             format_interval(row["wall_time_s"], 0),
             _frames(row),
         ]
@@ -322,19 +357,20 @@ def comparison_table(rows: Sequence[Mapping[str, Any]], env: str, jobs: int = 1,
         lines.append("| " + " | ".join(cells) + " |")
     budget = rows[0]["budget"] if rows else {}
     for row in rows:
-        if row.get("before_recall"):
-            b = row["before_recall"]
+        if row.get("recalled"):
+            b = row["recalled"]
             lines += [
                 "",
-                f"{row['method']}'s final population is the one after its final recall (`--final-recall`: the agents "
-                f"of the last selection compete once more, nothing is mutated); before it, the trained population "
-                f"had {b['success_rate']['mean']:.2f} of its agents at the goal on average, and an agent at the goal "
-                f"in {b['seeds_with_success']} of {b['runs']} runs.",
+                f"{row['method']} ends with a final recall (`--final-recall`: the agents of the last selection "
+                f"compete once more, nothing is mutated); the table is its trained population before it. After "
+                f"it, {b['success_rate']['mean']:.2f} of the agents were at the goal on average, and an agent at "
+                f"the goal in {b['seeds_with_success']} of {b['runs']} runs.",
             ]
     lines += [
         "",
-        f"{env.upper()}, final evaluation of each run, mean over seeds [95% percentile-bootstrap interval of "
-        "the mean, resampling seeds]; budget per method: "
+        f"{env.upper()}, the trained population at the final evaluation of each run (before any recall), mean "
+        "over seeds [95% percentile-bootstrap interval of the mean, resampling seeds]; retention: successful "
+        "route classes at the end over those seen at any evaluation; budget per method: "
         + ", ".join(f"{k} = {v}" for k, v in budget.items())
         + ". Frames are training frames (PPO, plus HTSE's novelty-seeking data policy); evaluation "
         "rollouts are not counted. Wall time: "
@@ -365,7 +401,7 @@ def comparison_markdown(
 
     Examples:
         >>> def run(rate):
-        ...     return {"summary": {"final": {"success_rate": rate}}, "config": {}, "before_recall": None,
+        ...     return {"summary": {"final": {"success_rate": rate}}, "config": {},
         ...             "wall_time_s": 60.0, "process_wall_time": True, "ppo_frames": 640, "data_frames": 0}
         >>> results = {"HTSE": {s: run(1.0) for s in range(3)}, "DvD-PPO": {s: run(0.0) for s in range(3)}}
         >>> text = comparison_markdown(comparison_rows(results), significance_rows(results), "point")
