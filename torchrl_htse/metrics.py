@@ -63,13 +63,21 @@ def distinct_routes(route_classes: torch.Tensor, mask: torch.Tensor | None = Non
     return int(route_classes.unique().numel())
 
 
+#: Added before the division in :func:`grid_cells`, as pyribs' ``GridArchive(epsilon=1e-6)`` adds it, so that
+#: both put a position on a cell border into the same cell.
+GRID_EPSILON = 1e-6
+
+
 def grid_cells(
     positions: torch.Tensor, arena: Sequence[float], cells: tuple[int, int] = (10, 10)
 ) -> torch.Tensor:
     """Index of the grid cell of each position ``[..., 2]`` on a ``cells`` grid over ``arena``.
 
     ``arena = (x_min, x_max, y_min, y_max)``; positions on or outside the border fall in the border
-    cells. Cells are numbered row-major, ``iy * cells[0] + ix``.
+    cells. Cells are numbered row-major, ``iy * cells[0] + ix``. The cell along each axis is
+    ``floor((n * (x - x_min) + GRID_EPSILON) / (x_max - x_min))`` in float64, pyribs' own formula
+    (``GridArchive.index_of``, which numbers the same cell ``ix * cells[1] + iy``), so that the archive of
+    :mod:`torchrl_htse.archive` holds every agent where this grid does.
 
     Examples:
         >>> grid_cells(torch.tensor([[0.05, 0.05], [0.95, 0.15]]), (0.0, 1.0, 0.0, 1.0), (10, 10)).tolist()
@@ -81,9 +89,62 @@ def grid_cells(
         raise ValueError(f"arena must be (x_min, x_max, y_min, y_max) with max > min, got {tuple(arena)}")
     if nx < 1 or ny < 1:
         raise ValueError(f"cells must be two positive ints, got {cells}")
-    ix = ((positions[..., 0] - x0) / (x1 - x0) * nx).floor().long().clamp(0, nx - 1)
-    iy = ((positions[..., 1] - y0) / (y1 - y0) * ny).floor().long().clamp(0, ny - 1)
+    p = positions.to(torch.float64)
+    ix = ((nx * (p[..., 0] - x0) + GRID_EPSILON) / (x1 - x0)).floor().long().clamp(0, nx - 1)
+    iy = ((ny * (p[..., 1] - y0) + GRID_EPSILON) / (y1 - y0)).floor().long().clamp(0, ny - 1)
     return iy * nx + ix
+
+
+def nearest_cells(points: torch.Tensor, centroids: torch.Tensor) -> torch.Tensor:
+    """Index of the nearest centroid ``[C, D]`` (Euclidean, float64) of each point ``[N, D]``: the cells of a CVT
+    archive (pyribs' ``CVTArchive`` with ``nearest_neighbors="brute_force"``).
+
+    Examples:
+        >>> nearest_cells(torch.tensor([[0.1, 0.0, 0.0], [0.9, 1.0, 1.0]]), torch.tensor([[0.0] * 3, [1.0] * 3])).tolist()
+        [0, 1]
+    """
+    if points.ndim != 2 or centroids.ndim != 2 or points.shape[1] != centroids.shape[1]:
+        raise ValueError(
+            f"points [N, D] and centroids [C, D] must share D, got {tuple(points.shape)} and {tuple(centroids.shape)}"
+        )
+    return torch.cdist(points.to(torch.float64), centroids.to(torch.float64)).argmin(-1)
+
+
+def cell_archive_scores(
+    cells: torch.Tensor, returns: torch.Tensor, num_cells: int, *, offset: float
+) -> dict[str, float]:
+    """Coverage and QD-score of an elitist archive of ``num_cells`` cells, agent ``i`` in cell ``cells[i]``.
+
+    A cell keeps its best return (pyribs/QDax definitions):
+
+    * ``coverage`` = occupied cells / all cells (in [0, 1]);
+    * ``qd_score`` = sum over occupied cells of ``best_return - offset``; ``offset`` must be a lower
+      bound on the return (the task's worst possible return) so that every term is non-negative,
+      and fixed per task so that methods can be compared (see :func:`worst_return`);
+    * ``normalized_qd_score`` = ``qd_score`` / number of cells.
+
+    Examples:
+        >>> s = cell_archive_scores(torch.tensor([0, 0, 3]), torch.tensor([-3.0, -1.0, -2.0]), 4, offset=-10.0)
+        >>> s["coverage"], s["qd_score"]  # cells {0: best -1, 3: -2} -> (10 - 1) + (10 - 2)
+        (0.5, 17.0)
+    """
+    returns = _check_vector(returns, "returns").to(torch.float64)
+    if cells.shape != returns.shape:
+        raise ValueError(
+            f"cells must have one entry per return {tuple(returns.shape)}, got {tuple(cells.shape)}"
+        )
+    if (returns < offset).any():
+        raise ValueError(f"offset ({offset}) must not exceed any return (min {returns.min().item()})")
+    best = torch.full((num_cells,), -math.inf, dtype=torch.float64).scatter_reduce(
+        0, cells, returns, reduce="amax"
+    )
+    occupied = torch.isfinite(best)
+    qd = (best[occupied] - offset).sum().item()
+    return {
+        "coverage": occupied.sum().item() / num_cells,
+        "qd_score": qd,
+        "normalized_qd_score": qd / num_cells,
+    }
 
 
 def grid_archive_scores(
@@ -94,15 +155,10 @@ def grid_archive_scores(
     cells: tuple[int, int] = (10, 10),
     offset: float,
 ) -> dict[str, float]:
-    """Coverage and QD-score of an elitist grid archive over final positions (pyribs/QDax definitions).
+    """Coverage and QD-score (:func:`cell_archive_scores`) of an elitist grid archive over final positions.
 
-    Each agent is inserted into the cell of its final position; a cell keeps its best return.
-
-    * ``coverage`` = occupied cells / all cells (in [0, 1]);
-    * ``qd_score`` = sum over occupied cells of ``best_return - offset``; ``offset`` must be a lower
-      bound on the return (the task's worst possible return) so that every term is non-negative,
-      and fixed per task so that methods can be compared (see :func:`worst_return`);
-    * ``normalized_qd_score`` = ``qd_score`` / number of cells.
+    Each agent is inserted into the cell of its final position (:func:`grid_cells`); a cell keeps its best
+    return. :func:`torchrl_htse.archive.grid_archive` is this archive as a pyribs ``GridArchive``.
 
     Examples:
         >>> final = torch.tensor([[0.1, 0.1], [0.15, 0.12], [0.9, 0.9]])
@@ -110,21 +166,38 @@ def grid_archive_scores(
         >>> s["coverage"], s["qd_score"]  # cells {0: best -1, 3: -2} -> (10 - 1) + (10 - 2)
         (0.5, 17.0)
     """
-    returns = _check_vector(returns, "returns").to(torch.float64)
+    returns = _check_vector(returns, "returns")
     if final_positions.shape != (returns.shape[0], 2):
         raise ValueError(
             f"final_positions must have shape [N, 2] = {(returns.shape[0], 2)}, got {tuple(final_positions.shape)}"
         )
-    if (returns < offset).any():
-        raise ValueError(f"offset ({offset}) must not exceed any return (min {returns.min().item()})")
     cell = grid_cells(final_positions, arena, cells)
-    total = cells[0] * cells[1]
-    best = torch.full((total,), -math.inf, dtype=torch.float64).scatter_reduce(
-        0, cell, returns, reduce="amax"
-    )
-    occupied = torch.isfinite(best)
-    qd = (best[occupied] - offset).sum().item()
-    return {"coverage": occupied.sum().item() / total, "qd_score": qd, "normalized_qd_score": qd / total}
+    return cell_archive_scores(cell, returns, cells[0] * cells[1], offset=offset)
+
+
+def archive_settings(
+    positions: torch.Tensor,
+    returns: torch.Tensor,
+    *,
+    arena: Sequence[float] | None = None,
+    qd_offset: float | None = None,
+    layout=None,
+) -> tuple[tuple[float, float, float, float], float]:
+    """The ``(arena, offset)`` of the grid archive of one evaluation, as :func:`population_metrics` picks them.
+
+    ``arena``, else the layout's, else :func:`derived_arena` of every position ``[N, T, 2]``; ``qd_offset``,
+    else the layout's :func:`worst_return`, else the lowest of ``returns``.
+
+    Examples:
+        >>> archive_settings(torch.tensor([[[0.0, 0.0], [1.0, 2.0]]]), torch.tensor([-5.0]))
+        ((-0.05, 1.05, -0.1, 2.1), -5.0)
+    """
+    if layout is not None:
+        arena = layout.arena if arena is None else arena
+        qd_offset = worst_return(layout) if qd_offset is None else qd_offset
+    arena = derived_arena(positions) if arena is None else tuple(float(v) for v in arena)
+    offset = _check_vector(returns, "returns").min().item() if qd_offset is None else float(qd_offset)
+    return arena, offset
 
 
 def worst_return(layout) -> float:
@@ -239,21 +312,33 @@ def vendi_score(
     return math.exp(-(eig * eig.log()).sum().item())
 
 
-def derived_arena(positions: torch.Tensor, margin: float = 0.05) -> tuple[float, float, float, float]:
-    """``(x_min, x_max, y_min, y_max)`` around every position ``[..., 2]``, widened by ``margin`` of its span.
-
-    The arena of the grid archive for a task that gives none. A span of zero widens to 1.
+def derived_ranges(positions: torch.Tensor, margin: float = 0.05) -> list[tuple[float, float]]:
+    """``[(low, high)]`` per behaviour dimension around every position ``[..., D]``, widened by ``margin`` of its
+    span (a span of zero widens to 1): the measure ranges of an archive for a task that gives none.
 
     Examples:
-        >>> derived_arena(torch.tensor([[0.0, 0.0], [1.0, 2.0]]), margin=0.0)
-        (0.0, 1.0, 0.0, 2.0)
+        >>> derived_ranges(torch.tensor([[0.0, 0.0, 3.0], [1.0, 2.0, 3.0]]), margin=0.0)
+        [(0.0, 1.0), (0.0, 2.0), (2.5, 3.5)]
     """
     flat = positions.reshape(-1, positions.shape[-1]).to(torch.float64)
     low, high = flat.min(0).values, flat.max(0).values
     span = (high - low).clamp(min=0)
     pad = torch.where(span > 0, margin * span, torch.full_like(span, 0.5))
-    low, high = (low - pad).tolist(), (high + pad).tolist()
-    return (low[0], high[0], low[1], high[1])
+    return list(zip((low - pad).tolist(), (high + pad).tolist()))
+
+
+def derived_arena(positions: torch.Tensor, margin: float = 0.05) -> tuple[float, float, float, float]:
+    """``(x_min, x_max, y_min, y_max)`` around every position ``[..., 2]``, widened by ``margin`` of its span.
+
+    The arena of the grid archive for a task that gives none (:func:`derived_ranges` of the first two
+    dimensions). A span of zero widens to 1.
+
+    Examples:
+        >>> derived_arena(torch.tensor([[0.0, 0.0], [1.0, 2.0]]), margin=0.0)
+        (0.0, 1.0, 0.0, 2.0)
+    """
+    (x0, x1), (y0, y1) = derived_ranges(positions[..., :2], margin)
+    return (x0, x1, y0, y1)
 
 
 def population_metrics(
@@ -326,18 +411,8 @@ def population_metrics(
         if reached_goal is not None:
             metrics["routes_successful"] = distinct_routes(route_classes, mask=reached_goal.bool())
     if archive and d == 2:
-        if layout is not None:
-            arena = layout.arena if arena is None else arena
-            qd_offset = worst_return(layout) if qd_offset is None else qd_offset
-        metrics.update(
-            grid_archive_scores(
-                final,
-                returns,
-                derived_arena(positions) if arena is None else arena,
-                cells=cells,
-                offset=returns.min().item() if qd_offset is None else qd_offset,
-            )
-        )
+        arena, offset = archive_settings(positions, returns, arena=arena, qd_offset=qd_offset, layout=layout)
+        metrics.update(grid_archive_scores(final, returns, arena, cells=cells, offset=offset))
     if n >= 2:
         metrics.update(trajectory_distance_stats(positions))
         metrics["vendi_score"] = vendi_score(positions, lengths=lengths)
