@@ -24,6 +24,7 @@ LAYERS: dict[str, int] = {
     "envs": 3,
     "metrics": 3,
     "plotting": 4,
+    "archive": 4,
     "video": 5,
     "tasks": 6,
     "collectors": 7,

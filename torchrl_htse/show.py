@@ -6,6 +6,8 @@
     python -m torchrl_htse.show zoo.pt --video --agents 0 3            # a zoo file, two agents
     python -m torchrl_htse.show --compare runs/htse_point-<a> runs/dvd_ppo_point-<b>
     python -m torchrl_htse.show runs/htse_point-<time> --timeline      # every agent at every evaluation
+    python -m torchrl_htse.show runs/htse_point-<time> --archive       # its pyribs archive heatmap (extra [qd])
+    python -m torchrl_htse.show --compare RUN_A RUN_B --archive        # two archives side by side
 
 The agents are replayed deterministically on the run's evaluation seed (:meth:`Zoo.evaluate
 <torchrl_htse.zoo.Zoo.evaluate>`), so the table and the pictures show the policies as they are in the zoo,
@@ -26,6 +28,8 @@ Examples:
     ['agents.csv', 'best_trajectories.png']
     >>> [row["agent"] for row in shown.table]
     [0, 1, 2]
+    >>> show_archive(zoo, quiet=True).name  # the pyribs archive heatmap (extra [qd])
+    'archive.png'
 """
 
 from __future__ import annotations
@@ -63,6 +67,8 @@ __all__ = [
     "load_curves",
     "retention_line",
     "show",
+    "show_archive",
+    "show_archive_compare",
     "show_compare",
     "show_timeline",
 ]
@@ -374,6 +380,86 @@ def show_compare(
     return path
 
 
+ARCHIVE_KEYS = ("coverage", "qd_score", "normalized_qd_score", "max_return")
+
+
+def _archive_of(source: Path, iteration: int | None):
+    """``(zoo, archive, zoo_path, logged)``: the pyribs archive of a run or zoo, and the metrics the run logged
+    for the same agents (``summary.json``'s final evaluation, for the final zoo of a run), or None."""
+    from torchrl_htse.zoo import zoo_archive
+
+    zoo_path, run_dir = _zoo_of(source, iteration)
+    zoo = load_population(zoo_path)
+    archive = zoo_archive(zoo)
+    logged = None
+    if run_dir is not None and zoo_path.name == "zoo.pt" and (run_dir / "summary.json").exists():
+        final = read_json(run_dir / "summary.json").get("final", {})
+        logged = {k: final[k] for k in ARCHIVE_KEYS if k in final} or None
+    return zoo, archive, zoo_path, logged
+
+
+def _scores_line(name: str, scores: dict[str, float]) -> str:
+    return f"{name}: " + ", ".join(f"{k} {scores[k]:.6g}" for k in ARCHIVE_KEYS if k in scores)
+
+
+def show_archive(
+    source: str | Path, *, out: str | Path | None = None, iteration: int | None = None, quiet: bool = False
+) -> Path:
+    """``archive.png``: the heatmap (``ribs.visualize``) of the pyribs archive of a run or zoo file
+    (:func:`torchrl_htse.zoo.zoo_archive`); prints its coverage, QD-score and best return beside the ones the run
+    logged for the same agents. Needs the extra ``[qd]``. Default ``out`` as for :func:`show`.
+
+    The module's example draws one.
+    """
+    from torchrl_htse.archive import archive_heatmap, archive_scores
+    from torchrl_htse.plotting import plt
+
+    source = Path(source)
+    if out is not None and Path(out).exists() and not Path(out).is_dir():
+        raise ValueError(f"out must be a folder to write into; {out} is a file")
+    zoo, archive, zoo_path, logged = _archive_of(source, iteration)
+    if out is None:
+        out = zoo_path.parent / "show" if source.is_dir() else source.with_name(f"{source.stem}-show")
+    fig, ax = plt.subplots(figsize=(5.2, 3.6))
+    title = f"{zoo.task_name}: {source.name}" + (
+        "" if zoo.iteration is None else f", iteration {zoo.iteration}"
+    )
+    archive_heatmap(archive, ax, background=zoo.task.draw, title=title)
+    path = save_figure(fig, Path(out) / "archive.png")
+    if not quiet:
+        print(_scores_line(f"{zoo_path} as a pyribs archive", archive_scores(archive)))
+        if logged is not None:
+            print(_scores_line("logged in summary.json", logged))
+        print(f"wrote {path}")
+    return path
+
+
+def show_archive_compare(
+    run_a: str | Path, run_b: str | Path, *, out: str | Path | None = None, quiet: bool = False
+) -> Path:
+    """``compare_archive.png``: the pyribs archive heatmaps of two runs (or zoo files) side by side, on one colour
+    scale; prints each one's scores. Needs the extra ``[qd]``. Default ``out`` as for :func:`show_compare`."""
+    from torchrl_htse.archive import archive_heatmap, archive_scores
+    from torchrl_htse.plotting import plt
+
+    sources = [Path(run_a), Path(run_b)]
+    built = [_archive_of(source, None) for source in sources]
+    objectives = np.concatenate([archive.data("objective") for _, archive, _, _ in built])
+    vmin, vmax = float(objectives.min()), float(objectives.max())
+    out = Path(out) if out is not None else sources[0].parent / f"compare-{sources[0].name}-{sources[1].name}"
+    fig, axes = plt.subplots(1, 2, figsize=(8.6, 3.6), gridspec_kw={"width_ratios": [1, 1.22]})
+    for k, (ax, source, (zoo, archive, zoo_path, _)) in enumerate(zip(axes, sources, built)):
+        archive_heatmap(
+            archive, ax, background=zoo.task.draw, title=source.name, vmin=vmin, vmax=vmax, colorbar=k == 1
+        )
+        if not quiet:
+            print(_scores_line(f"{zoo_path} as a pyribs archive", archive_scores(archive)))
+    path = save_figure(fig, out / "compare_archive.png")
+    if not quiet:
+        print(f"wrote {path}")
+    return path
+
+
 def _selection_iterations(run_dir: Path) -> list[int]:
     path = run_dir / "selections.json"
     return sorted({int(e["iteration"]) for e in read_json(path)}) if path.exists() else []
@@ -453,12 +539,21 @@ def main(argv: list[str] | None = None) -> None:
         action="store_true",
         help="only the timeline: every agent at every evaluation, from the run's timeline.csv",
     )
+    parser.add_argument(
+        "--archive",
+        action="store_true",
+        help="only the pyribs archive heatmap (archive.png; with --compare: both side by side); needs [qd]",
+    )
     args = parser.parse_args(argv)
     if (args.source is None) == (args.compare is None):
         parser.error("give either SOURCE or --compare RUN_A RUN_B")
     torch.set_num_threads(1)
     try:
-        if args.compare is not None:
+        if args.archive and args.compare is not None:
+            show_archive_compare(*args.compare, out=args.out)
+        elif args.archive:
+            show_archive(args.source, out=args.out, iteration=args.iteration)
+        elif args.compare is not None:
             show_compare(*args.compare, out=args.out)
         elif args.timeline:
             show_timeline(args.source, out=args.out)
@@ -473,7 +568,7 @@ def main(argv: list[str] | None = None) -> None:
                 max_frames=args.max_frames,
                 size=args.size,
             )
-    except ValueError as error:
+    except (ValueError, ImportError) as error:
         raise SystemExit(f"error: {error}") from None
 
 

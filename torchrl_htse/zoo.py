@@ -9,6 +9,12 @@ older run, rebuild it from the last checkpoint:
 
     python -m torchrl_htse.zoo export runs/htse_point-<time> [--out zoo.pt]
 
+:func:`zoo_archive` is the zoo as a pyribs archive (the metrics' grid archive over final behaviours, the
+agents' flattened parameters as solutions), and ``--format ribs`` writes it pickled for a pyribs user
+(:func:`export_archive`; needs the extra ``[qd]``):
+
+    python -m torchrl_htse.zoo export runs/htse_point-<time> --format ribs   # RUN_DIR/archive.pkl
+
 The file carries the SHA-256 of its content, and :func:`load_population` refuses one that does not match it
 (a corrupted copy), naming the file. A zoo written before zoos carried it (version 2) loads with an
 :class:`UncheckedZooWarning`; export it again to add the digest.
@@ -27,11 +33,15 @@ Examples:
     (3, 'point', True)
     >>> zoo.task.build((1, 1)).rollout(5, best.actor)["action"].shape
     torch.Size([1, 1, 5, 2])
+    >>> archive = zoo_archive(zoo)  # a pyribs GridArchive (extra [qd]): the metrics' archive of these agents
+    >>> type(archive).__name__, float(archive.stats.obj_max) == best.return_
+    ('GridArchive', True)
 """
 
 from __future__ import annotations
 
 import argparse
+import pickle
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -40,6 +50,7 @@ from typing import Any
 import torch
 
 from torchrl_htse.experiment import Evaluation, Population, evaluate_population
+from torchrl_htse.experiment._rundir import atomic_write_bytes
 from torchrl_htse.experiment._zoo import (
     UncheckedZooWarning,
     Zoo,
@@ -54,10 +65,12 @@ __all__ = [
     "UncheckedZooWarning",
     "Zoo",
     "ZooAgent",
+    "export_archive",
     "export_population",
     "export_run",
     "load_population",
     "rebuild_population",
+    "zoo_archive",
 ]
 
 
@@ -177,11 +190,87 @@ def export_run(run_dir: str | Path, out: str | Path | None = None, *, iteration:
         collector.shutdown()
 
 
+def zoo_archive(zoo: Zoo, *, cells: tuple[int, int] = (10, 10), cvt_cells: int = 50, seed: int = 0) -> Any:
+    """The zoo's agents as a pyribs archive: the archive behind the run's ``eval/coverage`` and ``eval/qd_score``.
+
+    Each agent goes in at its final behaviour (the measures) with its recorded return (the objective), on the
+    arena and QD-score offset :func:`torchrl_htse.metrics.population_metrics` uses for the task
+    (:func:`~torchrl_htse.metrics.archive_settings`): a ``GridArchive`` of ``cells`` for a 2-D behaviour, a
+    ``CVTArchive`` of ``cvt_cells`` centroids over :func:`~torchrl_htse.metrics.derived_ranges` otherwise. The
+    solutions are the agents' flattened parameters (``torch.nn.utils.parameters_to_vector(agent.net.parameters())``),
+    the extra field ``agent`` their slots.
+
+    Raises:
+        ImportError: without pyribs (``pip install torchrl_htse[qd]``).
+        ValueError: for a task without archive metrics (:attr:`Task.archive_metrics <torchrl_htse.tasks.Task>`).
+
+    The module's example builds one; ``tests/test_archive.py`` checks it against a run's logged metrics.
+    """
+    from torchrl_htse.archive import cvt_archive, grid_archive, require_ribs
+    from torchrl_htse.metrics import archive_settings, derived_ranges
+
+    require_ribs("zoo_archive")
+    task = zoo.task
+    if not task.archive_metrics:
+        raise ValueError(
+            f"task {task.name!r} has no archive metrics (Task.archive_metrics is False): its final behaviours "
+            "say nothing a grid of them could show"
+        )
+    positions = torch.stack([agent.trajectory for agent in zoo.agents])
+    lengths = torch.tensor([agent.length for agent in zoo.agents])
+    returns = torch.tensor([agent.return_ for agent in zoo.agents])
+    final = positions[torch.arange(len(zoo.agents)), lengths - 1]
+    solutions = torch.stack(
+        [torch.nn.utils.parameters_to_vector(agent.net.parameters()).detach() for agent in zoo.agents]
+    )
+    agents = [agent.index for agent in zoo.agents]
+    if positions.shape[-1] == 2:
+        arena, offset = archive_settings(positions, returns, arena=task.arena, qd_offset=task.qd_offset)
+        return grid_archive(
+            final, returns, arena, cells=cells, offset=offset, solutions=solutions, agents=agents
+        )
+    offset = returns.min().item() if task.qd_offset is None else task.qd_offset
+    return cvt_archive(
+        final,
+        returns,
+        derived_ranges(positions),
+        cells=cvt_cells,
+        offset=offset,
+        seed=seed,
+        solutions=solutions,
+        agents=agents,
+    )
+
+
+def export_archive(source: str | Path, out: str | Path | None = None) -> Path:
+    """Write the pyribs archive of a run (its ``zoo.pt``, exported from its last checkpoint if missing) or of a
+    zoo file, pickled: a pyribs user loads it with ``pickle.load`` and needs nothing of this library.
+
+    Default ``out``: ``archive.pkl`` in the run directory, or ``<zoo>-archive.pkl`` beside a zoo file.
+    """
+    source = Path(source)
+    if out is not None and Path(out).is_dir():
+        raise ValueError(
+            f"out must be the file to write, e.g. {Path(out) / 'archive.pkl'}; {out} is a folder"
+        )
+    if source.is_file():
+        zoo_path, default = source, source.with_name(f"{source.stem}-archive.pkl")
+    else:
+        zoo_path = source / "zoo.pt"
+        if not zoo_path.exists():
+            export_run(source, zoo_path)
+        default = source / "archive.pkl"
+    archive = zoo_archive(load_population(zoo_path))
+    return atomic_write_bytes(default if out is None else out, pickle.dumps(archive))
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(prog="python -m torchrl_htse.zoo", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
     export = sub.add_parser("export", help="write the zoo of a run directory from its last checkpoint")
-    export.add_argument("run_dir", type=Path)
+    export.add_argument(
+        "run_dir", type=Path, help="the run directory (with --format ribs: or a zoo file)", metavar="RUN_DIR"
+    )
     export.add_argument("--out", type=Path, default=None, help="the file (default: RUN_DIR/zoo.pt)")
     export.add_argument(
         "--iteration",
@@ -189,12 +278,32 @@ def main(argv: list[str] | None = None) -> None:
         default=None,
         help="the agents of this evaluation (default: the last checkpoint's)",
     )
+    export.add_argument(
+        "--format",
+        choices=("zoo", "ribs"),
+        default="zoo",
+        help="zoo: the zoo file; ribs: its pyribs archive, pickled (default: RUN_DIR/archive.pkl; needs [qd])",
+    )
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
     try:
-        out = export_run(args.run_dir, args.out, iteration=args.iteration)
-    except ValueError as error:
+        if args.format == "ribs":
+            if args.iteration is not None:
+                raise ValueError(
+                    "--iteration: export that zoo first (zoo export RUN --iteration I), then its archive"
+                )
+            out = export_archive(args.run_dir, args.out)
+        else:
+            out = export_run(args.run_dir, args.out, iteration=args.iteration)
+    except (ValueError, ImportError) as error:
         raise SystemExit(f"error: {error}") from None
+    if args.format == "ribs":
+        from torchrl_htse.archive import archive_scores
+
+        with open(out, "rb") as f:
+            scores = archive_scores(pickle.load(f))
+        print(f"{out}: " + ", ".join(f"{k} {v:.4g}" for k, v in scores.items()))
+        return
     zoo = load_population(out)
     best = max(zoo.agents, key=lambda agent: agent.return_)
     print(
