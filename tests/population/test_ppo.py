@@ -289,3 +289,15 @@ def test_population_learns_open_point():
     assert reached.all(), returns
     assert (returns > 0.5 * first_returns).all(), (first_returns, returns)  # rewards are negative
     assert (history[-1] > 0.5 * history[0]).all(), (history[0], history[-1])
+
+
+def test_one_non_finite_error_for_every_layer():
+    import torchrl_htse._validation as validation
+    from torchrl_htse.modules import TrajectoryEncoder
+    from torchrl_htse.population import NonFiniteError
+
+    assert NonFiniteError is validation.NonFiniteError
+    with pytest.raises(
+        NonFiniteError, match="observation holds NaN"
+    ):  # a module's input, caught as the learner's
+        TrajectoryEncoder(observation_dim=2, hidden_size=4).encode(torch.full((1, 3, 2), float("nan")))

@@ -28,7 +28,7 @@ from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
 
 from torchrl_htse._keys import ACTION, ACTION_LOG_PROB, DONE, MASK, NEXT, REWARD, TERMINATED
-from torchrl_htse._validation import check_positive_int
+from torchrl_htse._validation import NonFiniteError, check_positive_int
 from torchrl_htse.modules import find_population_module
 
 from ._fused import FusedClipPPO
@@ -37,18 +37,6 @@ from ._shared_critic import SharedCritic
 from ._stats import episode_returns
 
 __all__ = ["PPO_DEFAULTS", "NonFiniteError", "PPODefaults", "PopulationPPO"]
-
-
-class NonFiniteError(ValueError):
-    """A NaN or inf where learning needs finite numbers: in a batch, a loss or the agents' parameters.
-
-    Attributes:
-        agents: the agents it concerns.
-    """
-
-    def __init__(self, message: str, agents: list[int]) -> None:
-        super().__init__(message)
-        self.agents = agents
 
 
 class PPODefaults(NamedTuple):
