@@ -28,6 +28,9 @@ from torchrl_htse.htse import HTSEConfig
         ("lr", float("inf")),
         ("exploration_scale", 0.0),
         ("window", 200),  # POINT's episodes are 200 steps
+        ("alpha", -1.0),
+        ("selection", "best"),
+        ("data_policy", "uniform"),
         ("max_steps", 10),  # a gym:<id> option on a registered task
         ("gym_kwargs", '{"a": 1}'),
         ("seed", -1),
@@ -54,3 +57,9 @@ def test_selections_stop_before_the_final_iterations():
     cfg = HTSEConfig(iterations=40, selection_interval=50, final_iterations=None)
     cfg.validate()  # shorter than an interval: valid, and no selection
     assert not any(cfg.selects_after(i) for i in range(1, 41))
+
+
+def test_the_ablations_are_settings():
+    cfg = HTSEConfig(alpha=0.0, selection="top_return", data_policy="random")
+    cfg.validate()  # no contrastive term, no DPP, no novelty search: all allowed
+    assert HTSEConfig().selection == "dpp" and HTSEConfig().data_policy == "novelty"

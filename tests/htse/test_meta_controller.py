@@ -8,7 +8,7 @@ import torch
 from torchrl_htse.collectors import PopulationCollector
 from torchrl_htse.envs import PointEnv
 from torchrl_htse.experiment import make_critics
-from torchrl_htse.htse import MetaController, evaluation_states, trajectory_embedding
+from torchrl_htse.htse import MetaController, choose_kept, evaluation_states, trajectory_embedding
 from torchrl_htse.modules import TrajectoryVAE, ZConditionedActor, make_population_actor
 from torchrl_htse.population import PopulationPPO, TrajectoryHold
 
@@ -24,6 +24,7 @@ def build(
     hold_coef=0.0,
     hold_success=False,
     hold_kept=True,
+    selection="dpp",
 ):
     torch.manual_seed(seed)
     z_actor = ZConditionedActor(6, 2, num_cells=(32,), return_log_prob=True)
@@ -51,6 +52,7 @@ def build(
         hold=hold,
         hold_success=hold_success,
         hold_kept=hold_kept,
+        selection=selection,
     )
     return controller
 
@@ -387,3 +389,36 @@ def test_without_hold_kept_a_selection_anchors_no_one_and_kept_agents_keep_their
     assert fresh.hold.since.tolist() == [-1] * N
     controller.collector.shutdown()
     fresh.collector.shutdown()
+
+
+def test_top_return_selection_keeps_the_best_returns_whatever_their_trajectories():
+    controller = build(num_keep=2, selection="top_return")
+    controller.initialize()
+    controller.assign(1, controller.z[0].clone())  # agents 0 and 1 behave identically
+    event = controller.select_and_mutate(iteration=3)
+    best = torch.tensor(event.returns).argsort(descending=True, stable=True)[:2].sort().values.tolist()
+    assert event.kept == best and len(event.mutated) == N - 2
+    assert event.log_det != event.log_det, "no DPP, no log det (NaN)"
+    controller.collector.shutdown()
+
+
+def test_random_selection_draws_apart_from_the_codes_and_repeats_after_a_checkpoint():
+    picks = {}
+    for selection in ("dpp", "random"):
+        controller = build(num_keep=2, selection=selection)
+        controller.initialize()
+        event = controller.select_and_mutate(iteration=3)
+        state = controller.state_dict()
+        after = [controller.select_and_mutate(iteration=6).kept for _ in range(3)]
+        controller.load_state_dict(state)
+        assert [controller.select_and_mutate(iteration=6).kept for _ in range(3)] == after, selection
+        picks[selection] = (event.mutated, event.new_z, after)
+        controller.collector.shutdown()
+    # the mutated agents differ, but their new codes are the same draws as the DPP run's
+    assert list(picks["random"][1].values()) == list(picks["dpp"][1].values())
+    draws = [sorted(choose_kept("random", torch.zeros(6), torch.eye(6), 3, 0.5, torch.Generator().manual_seed(s))[0]) for s in range(20)]  # fmt: skip
+    assert len({tuple(d) for d in draws}) > 5, "uniform draws, not one fixed set"
+    with pytest.raises(
+        ValueError, match=r"selection must be one of \['dpp', 'top_return', 'random'\], got 'best'"
+    ):
+        build(selection="best")

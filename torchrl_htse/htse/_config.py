@@ -8,7 +8,10 @@ from typing import ClassVar
 from torchrl_htse._validation import check_non_negative
 from torchrl_htse.experiment import PopulationConfig, require_positive, require_positive_ints
 
-from ._meta_controller import selection_due
+from ._meta_controller import SELECTION_RULES, selection_due
+
+#: what can fill the trajectory dataset (:attr:`HTSEConfig.data_policy`)
+DATA_POLICIES: tuple[str, ...] = ("novelty", "random")
 
 
 @dataclass
@@ -21,6 +24,9 @@ class HTSEConfig(PopulationConfig):
 
     algorithm: ClassVar[str] = "htse"
 
+    data_policy: str = "novelty"
+    """what fills the trajectory dataset: ``"novelty"``, the novelty-seeking PPO policy (paper Sec. III-A), or
+    ``"random"``, uniformly random actions (an ablation: what the novelty search brings)"""
     data_envs: int = 32
     """environments of the novelty-seeking data policy"""
     data_frames: int = 640_000
@@ -40,7 +46,7 @@ class HTSEConfig(PopulationConfig):
     z_dim: int = 8
     """d, size of the latent code z (paper: 8)"""
     alpha: float = 2.0
-    """weight of the contrastive term (paper: 2)"""
+    """weight of the contrastive term (paper: 2; 0: no similarity constraint, an ablation)"""
     temperature: float = 0.07
     """lambda, temperature of the contrastive term (paper: 0.07)"""
     num_keep: int = 5
@@ -49,6 +55,9 @@ class HTSEConfig(PopulationConfig):
     """M, iterations between selections (paper: 50 POINT, 100 MAZE)"""
     theta: float = 0.5
     """DPP quality-diversity trade-off in [0, 1) (paper: 0.5)"""
+    selection: str = "dpp"
+    """how a selection chooses the K agents it keeps: ``"dpp"``, greedy MAP of the DPP over (return,
+    embedding) (paper Eq. 6-9); the ablations ``"top_return"`` (the K best returns) and ``"random"``"""
     final_iterations: int | None = 0
     """iterations at the end of the run with no selection: the last population trains for return only
     (0: select every M iterations up to the end, as the paper does; None: one interval, M)"""
@@ -100,7 +109,12 @@ class HTSEConfig(PopulationConfig):
             )
         if not 0 <= self.theta < 1:
             raise ValueError(f"theta must be in [0, 1), got {self.theta!r}")
-        require_positive(self, "alpha", "temperature", "embedding_lr")
+        require_positive(self, "temperature", "embedding_lr")
+        check_non_negative("alpha", self.alpha)
+        if self.selection not in SELECTION_RULES:
+            raise ValueError(f"selection must be one of {list(SELECTION_RULES)}, got {self.selection!r}")
+        if self.data_policy not in DATA_POLICIES:
+            raise ValueError(f"data_policy must be one of {list(DATA_POLICIES)}, got {self.data_policy!r}")
         check_non_negative("hold_coef", self.hold_coef)
         if self.hold_iterations is not None:
             require_positive_ints(self, "hold_iterations")

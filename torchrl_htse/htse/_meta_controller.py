@@ -105,6 +105,47 @@ def selection_due(
     return iterations is None or iteration + final_iterations < iterations
 
 
+#: how a selection chooses the agents it keeps: the paper's DPP over (return, embedding), or, for the
+#: ablations that measure what the DPP brings, the best returns or agents drawn at random
+SELECTION_RULES: tuple[str, ...] = ("dpp", "top_return", "random")
+
+
+def choose_kept(
+    rule: str,
+    returns: torch.Tensor,
+    embedding: torch.Tensor,
+    k: int,
+    theta: float,
+    generator: torch.Generator,
+) -> tuple[list[int], float]:
+    """The ``k`` candidates a selection keeps, in pick order, and the DPP's ``log det`` of them (NaN for the
+    rules that use no DPP).
+
+    * ``"dpp"``: greedy MAP inference of the DPP over returns and embeddings, Eq. (6)-(9)
+      (:func:`torchrl_htse.dpp.select`);
+    * ``"top_return"``: the ``k`` best returns (ties by index), embeddings unused;
+    * ``"random"``: ``k`` candidates drawn uniformly without replacement from ``generator``.
+
+    Examples:
+        >>> returns = torch.tensor([3.0, 2.9, 0.0])
+        >>> embedding = torch.tensor([[1.0, 0.0], [1.0, 0.01], [0.0, 1.0]])  # 0 and 1 nearly the same
+        >>> choose_kept("dpp", returns, embedding, 2, 0.5, torch.Generator())[0]
+        [0, 2]
+        >>> choose_kept("top_return", returns, embedding, 2, 0.5, torch.Generator())
+        ([0, 1], nan)
+        >>> sorted(choose_kept("random", returns, embedding, 3, 0.5, torch.Generator())[0])
+        [0, 1, 2]
+    """
+    if rule == "dpp":
+        result = select(returns, embedding, k, theta)
+        return result.index.tolist(), float(result.log_det)
+    if rule == "top_return":
+        return torch.argsort(returns, descending=True, stable=True)[:k].tolist(), float("nan")
+    if rule == "random":
+        return torch.randperm(returns.shape[0], generator=generator)[:k].tolist(), float("nan")
+    raise ValueError(f"selection must be one of {list(SELECTION_RULES)}, got {rule!r}")
+
+
 def restoration_slots(free: list[int], origins: list[int]) -> list[int]:
     """The slots that earlier agents come back into: their own where it is free, else the first free ones.
 
@@ -242,6 +283,8 @@ class MetaController:
         hold_success: with a ``hold``, :meth:`observe` anchors agents at the goal too.
         hold_kept: with a ``hold``, a selection anchors the agents it keeps (off: only :meth:`observe`'s
             anchors, which kept and returning agents keep).
+        selection: how the kept agents are chosen, one of :data:`SELECTION_RULES` (:func:`choose_kept`):
+            ``"dpp"`` is the paper's; the others are ablations.
     """
 
     def __init__(
@@ -264,8 +307,11 @@ class MetaController:
         hold: TrajectoryHold | None = None,
         hold_success: bool = False,
         hold_kept: bool = True,
+        selection: str = "dpp",
     ) -> None:
         n = collector.num_agents
+        if selection not in SELECTION_RULES:
+            raise ValueError(f"selection must be one of {list(SELECTION_RULES)}, got {selection!r}")
         if ppo.num_agents != n:
             raise ValueError(f"ppo: trains {ppo.num_agents} agents, the collector holds {n}; they must match")
         if not isinstance(num_keep, int) or not 1 <= num_keep <= n:
@@ -302,6 +348,9 @@ class MetaController:
         self.hold = hold
         self.hold_success = hold_success
         self.hold_kept = hold_kept
+        self.selection = selection
+        #: the draws of ``selection="random"``, apart from the codes' so that the codes stay those of the DPP run
+        self.selection_generator = torch.Generator().manual_seed(self.generator.initial_seed() + 1)
         self.z = torch.zeros(n, z_actor.z_dim)
         self.events: list[SelectionEvent] = []
         self.kept: list[KeptAgent] = []  #: the agents the last selection kept (elitist selection only)
@@ -365,8 +414,14 @@ class MetaController:
         elites = self.kept if self.elitist else []
         candidates_returns = torch.cat([returns, torch.tensor([e.ret for e in elites], dtype=returns.dtype)])
         candidates_embedding = torch.cat([embedding, *(e.embedding[None].to(embedding) for e in elites)])
-        result = select(candidates_returns, candidates_embedding, self.num_keep, self.theta)
-        chosen = result.index.tolist()
+        chosen, log_det = choose_kept(
+            self.selection,
+            candidates_returns,
+            candidates_embedding,
+            self.num_keep,
+            self.theta,
+            self.selection_generator,
+        )
         kept = sorted(i for i in chosen if i < self.num_agents)
         free = [i for i in range(self.num_agents) if i not in set(kept)]
         back = [elites[i - self.num_agents] for i in chosen if i >= self.num_agents]
@@ -394,7 +449,7 @@ class MetaController:
             returns=returns.tolist(),
             embeddings=embedding.tolist(),
             route_classes=routes,
-            log_det=float(result.log_det),
+            log_det=log_det,
             new_z={agent: z.tolist() for agent, z in zip(mutated, new_z)},
             restored={s: [e.iteration, e.slot] for s, e in restored.items()},
             elite_returns=[e.ret for e in elites],
@@ -498,6 +553,7 @@ class MetaController:
         return {
             "z": self.z.clone(),
             "generator": self.generator.get_state(),
+            "selection_generator": self.selection_generator.get_state(),
             "events": [e.to_dict() for e in self.events],
             "kept": [dict(vars(k)) for k in self.kept],
             **({} if self.hold is None else {"hold": self.hold.state_dict()}),
@@ -507,6 +563,8 @@ class MetaController:
         """Restore what :meth:`state_dict` saved (the agents' weights are restored with the collector's policy)."""
         self.z.copy_(state["z"])
         self.generator.set_state(state["generator"])
+        if "selection_generator" in state:  # checkpoints from before the selection rules had none
+            self.selection_generator.set_state(state["selection_generator"])
         self.events = [SelectionEvent.from_dict(e) for e in state["events"]]
         self.kept = [KeptAgent(**k) for k in state.get("kept", [])]
         if self.hold is not None and "hold" in state:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 from tqdm import tqdm
 
-from torchrl_htse.data import NoveltySearchPolicy, TrajectoryDataset
+from torchrl_htse.data import NoveltySearchPolicy, TrajectoryDataset, UniformDataPolicy
 from torchrl_htse.experiment import Population, RecipeRun, rng_state, set_rng_state
 from torchrl_htse.modules import TrajectoryVAE, ZConditionedActor
 from torchrl_htse.objectives import TrajectoryEmbeddingLoss
@@ -18,7 +18,8 @@ from ._meta_controller import MetaController
 def collect_trajectory_dataset(cfg: HTSEConfig, run: RecipeRun) -> TrajectoryDataset:
     """Stage 1: the novelty-seeking data policy fills a trajectory dataset (paper Sec. III-A).
 
-    Rolls out :class:`~torchrl_htse.data.NoveltySearchPolicy` on ``cfg.data_envs`` copies of the task until
+    Rolls out :class:`~torchrl_htse.data.NoveltySearchPolicy` (with ``cfg.data_policy="random"``, the
+    ablation's :class:`~torchrl_htse.data.UniformDataPolicy`) on ``cfg.data_envs`` copies of the task until
     ``cfg.data_frames`` frames, logging each step to ``data.csv``.
     """
     task = cfg.task
@@ -26,7 +27,8 @@ def collect_trajectory_dataset(cfg: HTSEConfig, run: RecipeRun) -> TrajectoryDat
     dataset = TrajectoryDataset(
         window=cfg.window, capacity=cfg.dataset_capacity, batch_size=cfg.embedding_batch
     )
-    policy = NoveltySearchPolicy(env, dataset, rollout_steps=task.max_steps)
+    policy_class = UniformDataPolicy if cfg.data_policy == "random" else NoveltySearchPolicy
+    policy = policy_class(env, dataset, rollout_steps=task.max_steps)
     frames = 0
     bar = run.progress(0, cfg.data_frames, "1/3 data policy")
     step = 0
@@ -156,4 +158,5 @@ def make_meta_controller(
         hold=hold,
         hold_success=cfg.hold_success,
         hold_kept=cfg.hold_kept,
+        selection=cfg.selection,
     )
