@@ -4,8 +4,7 @@ from __future__ import annotations
 
 import torch
 
-from torchrl_htse.experiment import make_population
-from torchrl_htse.experiment import RecipeRun
+from torchrl_htse.experiment import RecipeRun, make_population
 from torchrl_htse.htse import HTSEConfig, collect_trajectory_dataset, make_meta_controller
 from torchrl_htse.modules import TrajectoryVAE, ZConditionedActor
 

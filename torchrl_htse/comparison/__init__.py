@@ -12,7 +12,9 @@ run under ``<out_dir>/runs/<method>/seed<s>/``. This package reads those runs ba
 * :func:`comparison_markdown`: the comparison's ``table.md``; :func:`comparison_section`,
   :func:`significance_sentences` and :func:`front_page_table`: a results page made from its files;
 * :func:`tuning_specs`, :func:`pick_cell` / :func:`choice_table`: equal tuning, each method's best cell of
-  the same sweep.
+  the same sweep;
+* :func:`ablation_specs`, :func:`ablation_markdown`: HTSE against itself with one piece replaced
+  (:data:`ABLATIONS`), run and read like a comparison.
 
     >>> from torchrl_htse.comparison import comparison_rows, significance_rows
     >>> run = lambda rate: {"summary": {"final": {"success_rate": rate}}, "config": {},
@@ -24,6 +26,7 @@ run under ``<out_dir>/runs/<method>/seed<s>/``. This package reads those runs ba
     0.0079
 """
 
+from ._ablations import ABLATION_SEEDS, ABLATIONS, ablation_markdown, ablation_specs
 from ._page import (
     FIGURES,
     FRONT_COLUMNS,
@@ -46,6 +49,7 @@ from ._runs import (
     load_comparison,
     load_method,
     load_run,
+    recipe_specs,
     run_commits,
     seed_dir,
     trained_population,
@@ -77,6 +81,8 @@ from ._tuning import (
 )
 
 __all__ = [
+    "ABLATIONS",
+    "ABLATION_SEEDS",
     "FIGURES",
     "FRONT_COLUMNS",
     "HTSE_FIELDS",
@@ -92,6 +98,8 @@ __all__ = [
     "TESTED_METRICS",
     "TUNING_PREFIX",
     "TUNING_SEEDS",
+    "ablation_markdown",
+    "ablation_specs",
     "budget_flags",
     "choice_table",
     "comparison_json_rows",
@@ -108,6 +116,7 @@ __all__ = [
     "load_run",
     "markdown_cell",
     "pick_cell",
+    "recipe_specs",
     "route_seed_counts",
     "routes_table",
     "run_commits",

@@ -158,21 +158,48 @@ def comparison_specs(
     missing = [m for m in methods if m not in budgets]
     if missing:
         raise ValueError(f"budgets: no budget for {missing}")
+    runs = {
+        method: (Path(recipes) / RECIPES[method], {**budgets[method], **METHOD_SETTINGS.get(method, {})})
+        for method in METHODS
+        if method in methods
+    }
+    return recipe_specs(env, seeds, runs, out_dir, task_options=task_options)
+
+
+def recipe_specs(
+    env: str,
+    seeds: int,
+    runs: Mapping[str, tuple[Path, Mapping[str, Any]]],
+    out_dir: Path,
+    *,
+    task_options: Mapping[str, Any] | None = None,
+) -> list[RunSpec]:
+    """Seeds ``0 .. seeds - 1`` of each named run ``{name: (recipe script, config fields)}``, seed by seed, in
+    ``out_dir/runs/<name>/seed<s>``: the fields are the recipe's flags and what a resumed run's config must
+    hold (:meth:`~torchrl_htse.study.Study.check`). A comparison's methods and an ablation study's variants.
+
+    Raises:
+        ValueError: naming ``seeds`` if it is below 1.
+
+    Examples:
+        >>> specs = recipe_specs("maze", 1, {"random-K": (Path("recipes/htse_point.py"), {"selection": "random"})},
+        ...                      Path("ablations_maze"))
+        >>> specs[0].name, specs[0].args
+        ('random-K seed 0', ('--env', 'maze', '--seed', '0', '--selection', 'random'))
+    """
     if seeds < 1:
         raise ValueError(f"seeds must be at least 1, got {seeds}")
     extra = ["--env", env, *budget_flags({k: v for k, v in (task_options or {}).items() if v is not None})]
     return [
         RunSpec(
-            f"{method} seed {seed}",
-            Path(recipes) / RECIPES[method],
-            seed_dir(out_dir, method, seed),
-            args=(*extra, "--seed", str(seed), *budget_flags({**budgets[method], **settings})),
-            expect={**budgets[method], **settings},
+            f"{name} seed {seed}",
+            Path(script),
+            seed_dir(out_dir, name, seed),
+            args=(*extra, "--seed", str(seed), *budget_flags(fields)),
+            expect=dict(fields),
         )
         for seed in range(seeds)
-        for method in METHODS
-        if method in methods
-        for settings in [METHOD_SETTINGS.get(method, {})]
+        for name, (script, fields) in runs.items()
     ]
 
 

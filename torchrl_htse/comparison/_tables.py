@@ -67,13 +67,18 @@ def _final(runs: Mapping[int, Run], metric: str) -> list[float]:
     return [f[metric] for f in finals if metric in f]
 
 
-def significance_rows(results: Results, level: float = 0.05) -> list[dict[str, Any]]:
+def significance_rows(
+    results: Results, level: float = 0.05, *, reference: str = METHODS[0]
+) -> list[dict[str, Any]]:
     """HTSE against each baseline on :data:`TESTED_METRICS`: means, difference and the p-value of
     :func:`~torchrl_htse.study.permutation_test`; a metric with fewer than 2 seeds on either side is left out.
 
     Args:
-        results: the comparison's runs, HTSE under ``METHODS[0]``.
+        results: the comparison's runs, HTSE under ``reference``; it is tested against every other entry.
         level: the significance level of the ``significant`` column.
+
+    Keyword Args:
+        reference: the method the others are tested against (an ablation study's full method).
 
     Raises:
         ValueError: if ``level`` is not in (0, 1).
@@ -88,9 +93,9 @@ def significance_rows(results: Results, level: float = 0.05) -> list[dict[str, A
     if not 0 < level < 1:
         raise ValueError(f"level must lie strictly between 0 and 1, got {level}")
     rows = []
-    htse = results.get(METHODS[0], {})
-    for baseline in METHODS[1:]:
-        other = results.get(baseline, {})
+    htse = results.get(reference, {})
+    for baseline in [m for m in results if m != reference]:
+        other = results[baseline]
         for metric in TESTED_METRICS:
             a, b = _final(htse, metric), _final(other, metric)
             if len(a) < 2 or len(b) < 2:
