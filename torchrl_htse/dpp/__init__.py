@@ -12,6 +12,8 @@ kernel's memory).
 - :func:`select`: exactly ``k`` candidates from qualities and embeddings.
 - :class:`DPPSelect`: a TensorDict module that marks the chosen candidates.
 - :class:`DPPSubsample`: a TorchRL transform that keeps the chosen candidates of each sampled batch.
+- :class:`DPPSampler`: a TorchRL replay-buffer sampler whose batches are DPP picks from a uniform pool;
+  :class:`TensorPrioritizedSampler`, TorchRL's prioritized sampler without its C++ trees (the baseline).
 """
 
 from __future__ import annotations
@@ -25,13 +27,16 @@ from torchrl_htse.dpp._kernel import (
     theta_to_beta,
 )
 from torchrl_htse.dpp._modules import DPPSelect, DPPSubsample
+from torchrl_htse.dpp._replay import DPPSampler, TensorPrioritizedSampler
 from torchrl_htse.dpp._select import SelectResult, select
 
 __all__ = [
+    "DPPSampler",
     "DPPSelect",
     "DPPSubsample",
     "QualityScale",
     "SelectResult",
+    "TensorPrioritizedSampler",
     "greedy_map",
     "quality_diversity_kernel",
     "quality_diversity_log_det",
