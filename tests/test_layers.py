@@ -118,3 +118,12 @@ def test_no_import_circle_inside_a_subpackage():
     for node in sorted(graph):
         if node not in state:
             visit(node, [node])
+
+
+def test_test_files_have_unique_basenames():
+    """pytest imports test files by basename (no __init__.py): two of one name break the collection."""
+    tests = Path(__file__).parent
+    names: dict[str, list[str]] = {}
+    for path in tests.rglob("test_*.py"):
+        names.setdefault(path.name, []).append(str(path.relative_to(tests)))
+    assert {n: p for n, p in names.items() if len(p) > 1} == {}
