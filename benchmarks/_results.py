@@ -12,6 +12,8 @@ from __future__ import annotations
 import json
 import math
 import platform
+import subprocess
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -30,6 +32,22 @@ SETTINGS_SHOWN = 12
 def git_commit() -> str:
     """The commit the benchmark ran at (``<hash>-dirty`` with uncommitted changes), or ``"unknown"``."""
     return source_commit(ROOT)
+
+
+def measured_commit(paths: Sequence[str]) -> str:
+    """HEAD's short hash, with ``-dirty`` only if ``paths`` (the code a benchmark measures, relative to the
+    repository) have uncommitted changes: other edits in the checkout do not make a figure unreproducible."""
+    commit = git_commit().removesuffix("-dirty")
+    if commit == "unknown":
+        return commit
+    status = subprocess.run(
+        ["git", "status", "--porcelain", "--untracked-files=no", "--", *paths],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        check=False,
+    ).stdout.strip()
+    return f"{commit}-dirty" if status else commit
 
 
 def write_results(

@@ -24,10 +24,9 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
 
 import argparse  # noqa: E402
 import pathlib  # noqa: E402
-import subprocess  # noqa: E402
 
 import torch  # noqa: E402
-from _results import git_commit, write_results  # noqa: E402
+from _results import measured_commit, write_results  # noqa: E402
 from _timing import interleaved_best_seconds  # noqa: E402
 from tensordict import TensorDict  # noqa: E402
 from tensordict.nn import NormalParamExtractor, TensorDictModule  # noqa: E402
@@ -149,21 +148,6 @@ def run(args: argparse.Namespace) -> dict:
     }
 
 
-def measured_commit() -> str:
-    """HEAD's short hash, with ``-dirty`` only if the code measured here (:data:`MEASURED`) has changes."""
-    commit = git_commit().removesuffix("-dirty")
-    if commit == "unknown":
-        return commit
-    status = subprocess.run(
-        ["git", "status", "--porcelain", "--untracked-files=no", "--", *MEASURED],
-        cwd=REPO,
-        capture_output=True,
-        text=True,
-        check=False,
-    ).stdout.strip()
-    return f"{commit}-dirty" if status else commit
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=30)
@@ -173,7 +157,7 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=pathlib.Path, default=RESULTS)
     args = parser.parse_args()
-    commit = measured_commit()  # before the run: what was measured, whatever changes during it
+    commit = measured_commit(MEASURED)  # before the run: what was measured, whatever changes during it
     result = run(args)
     print(f"one SAC update at batch {args.batch_size}: {result['sac_update_ms']:.2f} ms")
     print(

@@ -44,13 +44,12 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
 import argparse  # noqa: E402
 import pathlib  # noqa: E402
 import statistics  # noqa: E402
-import subprocess  # noqa: E402
 import time  # noqa: E402
 from collections.abc import Callable  # noqa: E402
 
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
-from _results import git_commit, write_results  # noqa: E402
+from _results import measured_commit, write_results  # noqa: E402
 from tensordict import TensorDict  # noqa: E402
 
 from torchrl_htse.dpp import DPPSelect, greedy_map, select  # noqa: E402
@@ -185,21 +184,6 @@ def numpy_goals(numpy_rows: list[dict]) -> list[dict]:
     return goals
 
 
-def measured_commit() -> str:
-    """HEAD's short hash, with ``-dirty`` only if the code measured here (:data:`MEASURED`) has changes."""
-    commit = git_commit().removesuffix("-dirty")
-    if commit == "unknown":
-        return commit
-    status = subprocess.run(
-        ["git", "status", "--porcelain", "--untracked-files=no", "--", *MEASURED],
-        cwd=REPO,
-        capture_output=True,
-        text=True,
-        check=False,
-    ).stdout.strip()
-    return f"{commit}-dirty" if status else commit
-
-
 CPU = torch.device("cpu")
 
 
@@ -317,7 +301,7 @@ def main() -> None:
     args = parser.parse_args()
 
     print(f"{'dtype':>8} {'N':>5} {'k':>4} {'fast (ms)':>10} {'brute force (ms)':>20} {'speedup':>9}")
-    commit = measured_commit()  # before the run: what was measured, whatever changes during it
+    commit = measured_commit(MEASURED)  # before the run: what was measured, whatever changes during it
     result = run(args)
     print()
     for call in result["htse_calls"]:
