@@ -8,7 +8,7 @@ import pytest
 
 from torchrl_htse import _cores
 from torchrl_htse._cores import THREADS_ENV, affinity_cores, usable_cores
-from torchrl_htse.envs._simulator import default_nthread
+from torchrl_htse.envs._rollout import default_nthread
 from torchrl_htse.experiment import RecipeRun
 from torchrl_htse.htse import HTSEConfig
 

@@ -1,7 +1,7 @@
 """Batched point-mass physics: the one source of truth for the dynamics of POINT and MAZE.
 
 All copies of the task are advanced by a single native :func:`mujoco.rollout` call per environment
-step. Both the TorchRL environment (:class:`~torchrl_htse.envs.NavigationEnv`) and the gymnasium
+step (:class:`~torchrl_htse.envs.BatchedRollout`). Both the TorchRL environment (:class:`~torchrl_htse.envs.NavigationEnv`) and the gymnasium
 environment (:class:`~torchrl_htse.envs.NavigationGymEnv`) step through this class.
 """
 
@@ -9,18 +9,14 @@ from __future__ import annotations
 
 from typing import Literal
 
-import mujoco
 import numpy as np
-from mujoco import rollout as mj_rollout
-
-from torchrl_htse._cores import usable_cores
 
 from ._layout import NavigationLayout
 from ._mjcf import TIMESTEP, navigation_model
+from ._rollout import BatchedRollout
 
 RewardKind = Literal["squared_distance", "distance"]
 REWARD_KINDS: tuple[str, ...] = ("squared_distance", "distance")
-_FULL_PHYSICS = mujoco.mjtState.mjSTATE_FULLPHYSICS
 
 
 def navigation_reward(position: np.ndarray, goal: np.ndarray, kind: str = "squared_distance") -> np.ndarray:
@@ -43,12 +39,6 @@ def navigation_reward(position: np.ndarray, goal: np.ndarray, kind: str = "squar
     raise ValueError(f"reward must be one of {REWARD_KINDS}, got {kind!r}")
 
 
-def default_nthread(num_envs: int) -> int:
-    """Threads for ``mujoco.rollout``: one below 256 copies (threading costs more than it gains), else the
-    cores this process may use (:func:`~torchrl_htse._cores.usable_cores`), at most 8."""
-    return 1 if num_envs < 256 else max(1, min(usable_cores(), 8))
-
-
 class PointMassSimulator:
     """``num_envs`` point masses in one layout, stepped together.
 
@@ -62,7 +52,7 @@ class PointMassSimulator:
         frame_skip: physics steps per environment step (``dt = frame_skip * 0.025`` s).
         max_speed: speed (m/s) commanded by an action of norm 1 along an axis.
         reward: ``"squared_distance"`` (paper, default) or ``"distance"``.
-        nthread: threads of the native rollout; ``None`` picks :func:`default_nthread`.
+        nthread: threads of the native rollout; ``None``: one below 256 copies, else the usable cores.
 
     Examples:
         >>> from torchrl_htse.envs import POINT_LAYOUT
@@ -100,18 +90,10 @@ class PointMassSimulator:
         self.reward_kind = reward
         self.dt = frame_skip * TIMESTEP
         self.model = navigation_model(layout, max_speed)
-        self.nthread = nthread if nthread is not None else default_nthread(num_envs)
-        self._datas = [mujoco.MjData(self.model) for _ in range(self.nthread)]
-        self._models = [self.model] * num_envs  # the unchecked native call takes one model per copy
-        self._rollout = mj_rollout.Rollout(nthread=self.nthread if self.nthread > 1 else 0)
-        nstate = mujoco.mj_stateSize(self.model, _FULL_PHYSICS)
-        initial = np.empty(nstate)
-        mujoco.mj_getState(self.model, self._datas[0], initial, _FULL_PHYSICS)
+        self.physics = BatchedRollout(self.model, num_envs, frame_skip, nthread=nthread)
+        self.nthread = self.physics.nthread
         # full-physics state layout: time, qpos (2), qvel (2), act, ... (no actuator state here)
-        self._initial_state = initial
-        self._state = np.tile(initial, (num_envs, 1))
-        self._out = np.empty((num_envs, frame_skip, nstate))
-        self._control = np.empty((num_envs, frame_skip, self.model.nu))
+        self._state = self.physics.state
         self.goal = np.asarray(layout.goal, dtype=np.float64)
         self.steps = np.zeros(num_envs, dtype=np.int64)
 
@@ -131,25 +113,15 @@ class PointMassSimulator:
         if n == 0:
             return
         start = rng.uniform(self.layout.start_low, self.layout.start_high, size=(n, 2))
-        fresh = np.tile(self._initial_state, (n, 1))
+        fresh = np.tile(self.physics.initial_state, (n, 1))
         fresh[:, 1:3] = start
         self._state[mask] = fresh
         self.steps[mask] = 0
 
     def step(self, action: np.ndarray) -> None:
         """Advance every copy by one environment step under ``action [num_envs, 2]`` in ``[-1, 1]``."""
-        np.multiply(np.clip(action, -1.0, 1.0)[:, None, :], self.max_speed, out=self._control)
-        self._rollout.rollout(
-            self._models,
-            self._datas,
-            self._state,
-            self._control,
-            nstep=self.frame_skip,
-            state=self._out,
-            skip_checks=True,
-        )
-        self._state[:] = self._out[:, -1]
-        self._state[:, 0] = 0.0  # keep simulated time bounded; nothing here depends on it
+        np.multiply(np.clip(action, -1.0, 1.0)[:, None, :], self.max_speed, out=self.physics.control)
+        self.physics.advance()
         self.steps += 1
 
     def get_state(self) -> dict[str, np.ndarray]:
@@ -181,4 +153,4 @@ class PointMassSimulator:
 
     def close(self) -> None:
         """Release the native thread pool."""
-        self._rollout.close()
+        self.physics.close()
