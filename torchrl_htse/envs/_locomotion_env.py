@@ -2,21 +2,18 @@
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
 import torch
-from tensordict import TensorDict, TensorDictBase
-from torchrl.data import Bounded, Categorical, Composite, Unbounded
-from torchrl.envs import EnvBase
-
-from torchrl_htse._validation import check_batch_shape, check_seed
+from tensordict import TensorDictBase
+from torchrl.data import Bounded, Composite, Unbounded
 
 from .. import _keys as K
 from ._antmaze import ANTMAZE_CELL, ANTMAZE_LAYOUT
+from ._batched_env import BatchedMujocoEnv
 from ._layout import NavigationLayout
 from ._locomotion import ANT, HALFCHEETAH, WALKER2D, LocomotionSimulator, Robot
 
@@ -102,7 +99,7 @@ LOCOMOTION_SPECS: dict[str, LocomotionSpec] = {
 }
 
 
-class LocomotionEnv(EnvBase):
+class LocomotionEnv(BatchedMujocoEnv):
     """A batch of one locomotion task, all copies stepped by one native ``mujoco.rollout`` call per step.
 
     * observation ``[..., obs]``: gymnasium's (``qpos`` without the torso's x, y (Ant) or x (planar robots),
@@ -140,27 +137,15 @@ class LocomotionEnv(EnvBase):
     ) -> None:
         if not isinstance(spec, LocomotionSpec):
             raise ValueError(f"spec must be a LocomotionSpec, got {type(spec).__name__}")
-        batch_size = check_batch_shape("num_envs", num_envs)
-        if torch.device(device).type != "cpu":
-            raise ValueError(
-                f"device must be 'cpu': the physics runs in MuJoCo on the CPU (move the batch to {device!r} "
-                f"after the env, e.g. with a DeviceCastTransform), got {device!r}"
-            )
-        check_seed("seed", seed)
-        super().__init__(device=device, batch_size=batch_size)
+        super().__init__(num_envs, seed=seed, device=device)
         self.task_spec = spec
-        self._num = math.prod(batch_size)
         walls = ()
         if spec.layout is not None:
             walls = spec.layout.boundary_walls(ANTMAZE_CELL / 2) + spec.layout.walls
         self.simulator = LocomotionSimulator(spec.robot, self._num, walls=walls, nthread=nthread)
         self._observation_size = self.simulator.observation().shape[-1] + (2 if spec.observe_xy else 0)
         self._make_specs()
-        self._was_reset = False
-        self._closed = False
-        if seed is None:
-            seed = int(torch.randint(0, 2**31 - 1, ()).item())
-        self.set_seed(seed)
+        self._start(seed)
 
     @property
     def max_steps(self) -> int:
@@ -185,14 +170,7 @@ class LocomotionEnv(EnvBase):
             low=-1.0, high=1.0, shape=(*b, nu), dtype=torch.float32, device=self.device
         )
         self.reward_spec = Unbounded(shape=(*b, 1), dtype=torch.float32, device=self.device)
-        flag = Categorical(2, shape=(*b, 1), dtype=torch.bool, device=self.device)
-        self.done_spec = Composite(
-            {K.DONE: flag, K.TERMINATED: flag.clone(), K.TRUNCATED: flag.clone()}, shape=b, device=self.device
-        )
-
-    def _tensor(self, array: np.ndarray, *trailing: int) -> torch.Tensor:
-        out = torch.from_numpy(np.ascontiguousarray(array)).view(*self.batch_size, *trailing)
-        return out if self.device == torch.device("cpu") else out.to(self.device)
+        self._set_done_spec()
 
     def _observation(self) -> dict[str, torch.Tensor]:
         sim, spec = self.simulator, self.task_spec
@@ -206,37 +184,13 @@ class LocomotionEnv(EnvBase):
         }
 
     def _reset(self, tensordict: TensorDictBase | None, **kwargs) -> TensorDictBase:
-        mask = None if tensordict is None else tensordict.get("_reset", None)
-        flat_mask = np.ones(self._num, dtype=bool) if mask is None else mask.reshape(self._num).cpu().numpy()
         layout = self.task_spec.layout
         start = None if layout is None else (layout.start_low, layout.start_high)
-        self.simulator.reset(flat_mask, self._rng, start=start)
-        self._was_reset = True
-        zeros = torch.zeros((*self.batch_size, 1), dtype=torch.bool, device=self.device)
-        return TensorDict(
-            {**self._observation(), K.DONE: zeros, K.TERMINATED: zeros.clone(), K.TRUNCATED: zeros.clone()},
-            batch_size=self.batch_size,
-            device=self.device,
-        )
+        self.simulator.reset(self._reset_mask(tensordict), self._rng, start=start)
+        return self._reset_output(self._observation())
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
-        if self._closed:
-            raise RuntimeError(f"{type(self).__name__}.step: the environment is closed; make a new one")
-        if not self._was_reset:
-            raise RuntimeError(
-                f"{type(self).__name__}.step was called before reset(): call env.reset() first"
-            )
-        nu = self.simulator.action_size
-        action = tensordict.get(K.ACTION)
-        if action.shape != (*self.batch_size, nu):
-            raise ValueError(f"action must have shape {(*self.batch_size, nu)}, got {tuple(action.shape)}")
-        actions = action.detach().reshape(self._num, nu).cpu().numpy().astype(np.float64)
-        if not np.isfinite(actions).all():  # MuJoCo would zero the controls with only a warning
-            bad = np.flatnonzero(~np.isfinite(actions).all(-1))
-            raise ValueError(
-                f"action must be finite; got NaN or inf in {len(bad)} of {self._num} envs (flat indices "
-                f"{bad[:8].tolist()}): a policy with non-finite weights or inputs?"
-            )
+        actions = self._flat_actions(tensordict, self.simulator.action_size).astype(np.float64)
         sim, spec = self.simulator, self.task_spec
         sim.step(actions)
         healthy = sim.healthy()
@@ -251,39 +205,8 @@ class LocomotionEnv(EnvBase):
         if spec.layout is not None:
             distance = np.linalg.norm(sim.qpos[:, :2] - np.asarray(spec.layout.goal), axis=-1)
             terminated = terminated | (distance < spec.layout.goal_radius)
-        truncated = (sim.steps >= spec.max_steps) & ~terminated
         # a diverged copy (non-finite physics) ends in every task, with a reward of 0
         terminated = terminated | ~np.isfinite(sim.physics.state).all(-1)
-        reward = np.nan_to_num(reward.astype(np.float32), nan=0.0, posinf=0.0, neginf=0.0)
-        terminated_t, truncated_t = self._tensor(terminated, 1), self._tensor(truncated, 1)
-        return TensorDict(
-            {
-                **self._observation(),
-                K.REWARD: self._tensor(reward, 1),
-                K.DONE: terminated_t | truncated_t,
-                K.TERMINATED: terminated_t,
-                K.TRUNCATED: truncated_t,
-            },
-            batch_size=self.batch_size,
-            device=self.device,
-        )
-
-    def simulation_state(self) -> dict:
-        """Everything that decides what the next steps and resets give (physics, counters, noise generator)."""
-        return {**self.simulator.get_state(), "start_generator": self._rng.bit_generator.state}
-
-    def load_simulation_state(self, state: dict) -> None:
-        """Restore what :meth:`simulation_state` returned."""
-        self.simulator.set_state(state)
-        self._rng.bit_generator.state = state["start_generator"]
-        self._was_reset = True
-
-    def _set_seed(self, seed: int | None) -> None:
-        check_seed("seed", seed)
-        self._rng = np.random.default_rng(seed)
-
-    def close(self, *, raise_if_closed: bool = True) -> None:
-        self._closed = True
-        if getattr(self, "simulator", None) is not None:
-            self.simulator.close()
-        super().close(raise_if_closed=raise_if_closed)
+        truncated = (sim.steps >= spec.max_steps) & ~terminated
+        reward = np.nan_to_num(reward, nan=0.0, posinf=0.0, neginf=0.0)
+        return self._step_output(self._observation(), reward, terminated, truncated)

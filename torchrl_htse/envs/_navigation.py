@@ -2,18 +2,15 @@
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 
 import numpy as np
 import torch
-from tensordict import TensorDict, TensorDictBase
-from torchrl.data import Bounded, Categorical, Composite, Unbounded
-from torchrl.envs import EnvBase
-
-from torchrl_htse._validation import check_batch_shape, check_seed
+from tensordict import TensorDictBase
+from torchrl.data import Bounded, Composite, Unbounded
 
 from .. import _keys as K
+from ._batched_env import BatchedMujocoEnv
 from ._layout import NavigationLayout
 from ._simulator import PointMassSimulator
 
@@ -21,7 +18,7 @@ from ._simulator import PointMassSimulator
 OBSERVATION_FIELDS: tuple[str, ...] = ("x", "y", "z", "vx", "vy", "vz")
 
 
-class NavigationEnv(EnvBase):
+class NavigationEnv(BatchedMujocoEnv):
     """Batched point-mass navigation in a :class:`NavigationLayout`, stepped by one native call per step.
 
     * observation ``[..., 6]`` = ``[x, y, z, vx, vy, vz]`` (the point moves in the plane, so z and vz
@@ -75,26 +72,14 @@ class NavigationEnv(EnvBase):
         nthread: int | None = None,
         device: torch.device | str = "cpu",
     ) -> None:
-        batch_size = check_batch_shape("num_envs", num_envs)
-        if torch.device(device).type != "cpu":
-            raise ValueError(
-                f"device must be 'cpu': the point-mass physics runs in MuJoCo on the CPU (move the batch to "
-                f"{device!r} after the env, e.g. with a DeviceCastTransform), got {device!r}"
-            )
-        check_seed("seed", seed)
-        super().__init__(device=device, batch_size=batch_size)
+        super().__init__(num_envs, seed=seed, device=device)
         self.layout = layout
         self.terminate_on_goal = bool(terminate_on_goal)
-        self._num = math.prod(batch_size)
         self.simulator = PointMassSimulator(
             layout, self._num, frame_skip=frame_skip, max_speed=max_speed, reward=reward, nthread=nthread
         )
         self._make_specs()
-        self._was_reset = False  # stepping before the first reset would start from MuJoCo's default state
-        self._closed = False
-        if seed is None:
-            seed = int(torch.randint(0, 2**31 - 1, ()).item())
-        self.set_seed(seed)
+        self._start(seed)
 
     @property
     def max_steps(self) -> int:
@@ -121,15 +106,7 @@ class NavigationEnv(EnvBase):
         )
         self.action_spec = Bounded(low=-1.0, high=1.0, shape=(*b, 2), dtype=torch.float32, device=self.device)
         self.reward_spec = Unbounded(shape=(*b, 1), dtype=torch.float32, device=self.device)
-        flag = Categorical(2, shape=(*b, 1), dtype=torch.bool, device=self.device)
-        self.done_spec = Composite(
-            {K.DONE: flag, K.TERMINATED: flag.clone(), K.TRUNCATED: flag.clone()}, shape=b, device=self.device
-        )
-
-    # -- conversion between the simulator's flat numpy arrays and batched tensors --------------------
-    def _tensor(self, array: np.ndarray, *trailing: int) -> torch.Tensor:
-        out = torch.from_numpy(array).view(*self.batch_size, *trailing)
-        return out if self.device == torch.device("cpu") else out.to(self.device)
+        self._set_done_spec()
 
     def _observation(self) -> dict[str, torch.Tensor]:
         sim = self.simulator
@@ -142,87 +119,13 @@ class NavigationEnv(EnvBase):
         }
 
     def _reset(self, tensordict: TensorDictBase | None, **kwargs) -> TensorDictBase:
-        mask = None
-        if tensordict is not None:
-            mask = tensordict.get("_reset", None)
-        if mask is None:
-            flat_mask = np.ones(self._num, dtype=bool)
-        else:
-            flat_mask = mask.reshape(self._num).cpu().numpy()
-        self.simulator.reset(flat_mask, self._rng)
-        self._was_reset = True
-        zeros = torch.zeros((*self.batch_size, 1), dtype=torch.bool, device=self.device)
-        return TensorDict(
-            {**self._observation(), K.DONE: zeros, K.TERMINATED: zeros.clone(), K.TRUNCATED: zeros.clone()},
-            batch_size=self.batch_size,
-            device=self.device,
-        )
+        self.simulator.reset(self._reset_mask(tensordict), self._rng)
+        return self._reset_output(self._observation())
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
-        if self._closed:
-            raise RuntimeError(f"{type(self).__name__}.step: the environment is closed; make a new one")
-        if not self._was_reset:
-            raise RuntimeError(
-                f"{type(self).__name__}.step was called before reset(): call env.reset() first"
-            )
-        action = tensordict.get(K.ACTION)
-        if action.shape != (*self.batch_size, 2):
-            raise ValueError(f"action must have shape {(*self.batch_size, 2)}, got {tuple(action.shape)}")
-        actions = action.detach().reshape(self._num, 2).cpu().numpy()
-        if not np.isfinite(actions).all():  # MuJoCo would zero both controls with only a warning
-            bad = np.flatnonzero(~np.isfinite(actions).all(-1))
-            raise ValueError(
-                f"action must be finite; got NaN or inf in {len(bad)} of {self._num} envs (flat indices "
-                f"{bad[:8].tolist()}): a policy with non-finite weights or inputs?"
-            )
+        actions = self._flat_actions(tensordict, 2)
         sim = self.simulator
         sim.step(actions)
-        reward = sim.reward().astype(np.float32)
         terminated = sim.reached_goal() if self.terminate_on_goal else np.zeros(self._num, dtype=bool)
         truncated = sim.truncated() & ~terminated
-        terminated_t = self._tensor(terminated, 1)
-        truncated_t = self._tensor(truncated, 1)
-        return TensorDict(
-            {
-                **self._observation(),
-                K.REWARD: self._tensor(reward, 1),
-                K.DONE: terminated_t | truncated_t,
-                K.TERMINATED: terminated_t,
-                K.TRUNCATED: truncated_t,
-            },
-            batch_size=self.batch_size,
-            device=self.device,
-        )
-
-    def simulation_state(self) -> dict:
-        """Everything that decides what the next steps and resets give: physics, step counts, start generator.
-
-        With :meth:`load_simulation_state` it lets a checkpoint continue a batch mid-episode exactly.
-
-        Examples:
-            >>> from torchrl_htse.envs import PointEnv
-            >>> env = PointEnv(3, seed=0)
-            >>> td = env.reset().set("action", torch.full((3, 2), 0.5))
-            >>> saved = env.simulation_state()
-            >>> first = env.step(td.clone())["next", "position"]
-            >>> env.load_simulation_state(saved)
-            >>> torch.equal(env.step(td.clone())["next", "position"], first)
-            True
-        """
-        return {**self.simulator.get_state(), "start_generator": self._rng.bit_generator.state}
-
-    def load_simulation_state(self, state: dict) -> None:
-        """Restore what :meth:`simulation_state` returned."""
-        self.simulator.set_state(state)
-        self._rng.bit_generator.state = state["start_generator"]
-        self._was_reset = True  # the batch goes on mid-episode
-
-    def _set_seed(self, seed: int | None) -> None:
-        check_seed("seed", seed)
-        self._rng = np.random.default_rng(seed)
-
-    def close(self, *, raise_if_closed: bool = True) -> None:
-        self._closed = True
-        if getattr(self, "simulator", None) is not None:
-            self.simulator.close()
-        super().close(raise_if_closed=raise_if_closed)
+        return self._step_output(self._observation(), sim.reward(), terminated, truncated)

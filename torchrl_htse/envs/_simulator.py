@@ -73,24 +73,19 @@ class PointMassSimulator:
         reward: str = "squared_distance",
         nthread: int | None = None,
     ) -> None:
-        if not isinstance(num_envs, int) or num_envs < 1:
-            raise ValueError(f"num_envs must be a positive int, got {num_envs!r}")
-        if not isinstance(frame_skip, int) or frame_skip < 1:
-            raise ValueError(f"frame_skip must be a positive int, got {frame_skip!r}")
         if not max_speed > 0:
             raise ValueError(f"max_speed must be > 0, got {max_speed!r}")
         if reward not in REWARD_KINDS:
             raise ValueError(f"reward must be one of {REWARD_KINDS}, got {reward!r}")
-        if nthread is not None and (not isinstance(nthread, int) or nthread < 1):
-            raise ValueError(f"nthread must be None or a positive int, got {nthread!r}")
         self.layout = layout
         self.num_envs = num_envs
         self.frame_skip = frame_skip
         self.max_speed = float(max_speed)
         self.reward_kind = reward
-        self.dt = frame_skip * TIMESTEP
         self.model = navigation_model(layout, max_speed)
+        # checks num_envs, frame_skip and nthread
         self.physics = BatchedRollout(self.model, num_envs, frame_skip, nthread=nthread)
+        self.dt = frame_skip * TIMESTEP
         self.nthread = self.physics.nthread
         # full-physics state layout: time, qpos (2), qvel (2), act, ... (no actuator state here)
         self._state = self.physics.state
