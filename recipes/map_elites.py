@@ -110,6 +110,9 @@ def main(cfg: Config) -> dict:
             "generations": generation,
             "frames": frames,
             "final": archive_stats(archive),
+            # the key the population methods' summaries give their archive of every agent evaluated, on the
+            # same 32 x 32 grid by default: one column for every method in a table
+            "run_archive": archive_stats(archive),
             "best_measures": None if best is None else elites["measures"][best].tolist(),
             "seconds": run.timings(),
         }

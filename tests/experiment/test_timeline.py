@@ -85,6 +85,27 @@ def test_an_htse_run_writes_every_evaluated_agent_with_its_phase(htse_run):
     assert (htse_run / "figures" / "timeline.png").stat().st_size > 0
 
 
+def test_every_evaluated_agent_is_filed_by_its_descriptor_in_the_runs_archive(htse_run):
+    """Each row carries the final position; the summary's run archive holds every eval and post row."""
+    rows = read_timeline(htse_run / TIMELINE)
+    assert all(-1.0 <= r["behaviour_0"] <= 1.0 and -1.0 <= r["behaviour_1"] <= 1.0 for r in rows), (
+        "POINT's arena"
+    )
+    summary = json.loads((htse_run / "summary.json").read_text())
+    recalled = rows_at(rows, 5, "recall")
+    final_x = [p[0] for p in summary.get("final_positions", [])] or None
+    assert final_x is None or [r["behaviour_0"] for r in recalled] == pytest.approx(final_x)
+    archive = summary["run_archive"]
+    filed = [r for r in rows if r["phase"] in ("eval", "post")]
+    assert archive["agents"] == len(filed) and archive["max_return"] == pytest.approx(
+        max(r["return"] for r in filed)
+    )
+    cells = {(int((r["behaviour_0"] + 1) / 2 * 32), int((r["behaviour_1"] + 1) / 2 * 32)) for r in filed}
+    assert archive["coverage"] == pytest.approx(len(cells) / 1024, abs=2 / 1024), (
+        "one cell per distinct descriptor"
+    )
+
+
 def test_an_htse_run_follows_each_slot_through_its_selections(htse_run):
     rows = read_timeline(htse_run / TIMELINE)
     events = json.loads((htse_run / "selections.json").read_text())

@@ -11,8 +11,9 @@
   TorchRL's loggers (``--logger`` tensorboard, wandb, mlflow: :data:`LOGGERS`).
 * :class:`PopulationReport`: evaluation rows, selection records, figures and summary.
 * :class:`Selector`, :class:`SelectionRecord`: the protocol of the algorithms that select.
-* :func:`read_timeline`, :func:`timeline_summary`: a run's ``timeline.csv`` (every evaluated agent, its route,
-  success and lineage) and what it says of the routes found and kept.
+* :func:`read_timeline`, :func:`timeline_summary`, :func:`timeline_archive_scores`: a run's ``timeline.csv``
+  (every evaluated agent, its route, success, lineage and descriptor), what it says of the routes found and
+  kept, and the grid archive of every agent it evaluated.
 * :func:`torch_threads`: torch's thread count for one phase (one beside the physics, more for gradient steps).
 """
 
@@ -27,10 +28,11 @@ from ._run import RecipeRun, rng_state, seed_everything, set_rng_state
 from ._rundir import RunDirectory, atomic_write_bytes, truncate_rows
 from ._selection import SelectionRecord, Selector
 from ._threads import torch_threads, usable_cores
-from ._timeline import TIMELINE, read_timeline, timeline_summary
+from ._timeline import RUN_ARCHIVE_CELLS, TIMELINE, read_timeline, timeline_archive_scores, timeline_summary
 
 __all__ = [
     "LOGGERS",
+    "RUN_ARCHIVE_CELLS",
     "TIMELINE",
     "Evaluation",
     "Population",
@@ -57,6 +59,7 @@ __all__ = [
     "rng_state",
     "seed_everything",
     "set_rng_state",
+    "timeline_archive_scores",
     "timeline_summary",
     "torch_threads",
     "truncate_rows",

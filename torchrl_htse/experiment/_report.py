@@ -31,6 +31,7 @@ from ._timeline import (
     append_rows,
     drop_rows_after,
     read_timeline,
+    timeline_archive_scores,
     timeline_rows,
     timeline_summary,
 )
@@ -282,11 +283,19 @@ class PopulationReport:
             "run_dir": str(self.run.path),
             "commit": source_commit(),  # the code that finished the run (a resumed run may have started earlier)
             **timeline_summary(timeline),  # the trained population's routes: ever found and still held
+            # every agent the run evaluated in one grid archive: the QD field's score of a population method
+            "run_archive": self._run_archive(timeline),
             **extra,
         }
         self.run.write_json("summary.json", summary)
         print(f"{_final_line(final.metrics)}; run directory: {self.run.path}")
         return summary
+
+    def _run_archive(self, timeline: list[dict[str, Any]]) -> dict[str, float] | None:
+        task = self.task
+        if not task.archive_metrics or task.arena is None or task.qd_offset is None:
+            return None
+        return timeline_archive_scores(timeline, task.arena, offset=task.qd_offset)
 
     def write_zoo(
         self,

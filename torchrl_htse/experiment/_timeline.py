@@ -28,7 +28,9 @@ TIMELINE = "timeline.csv"
 #: Its columns: ``born`` is the iteration of the selection that put the slot's agent there (0: the initial
 #: agent), ``origin`` how it came (``initial``, ``mutated``, ``restored``: an earlier kept agent brought back,
 #: ``recalled``: the same at a final recall), ``kept_at`` the last selection that kept it since, ``z`` the id
-#: of its code (codes numbered in the order they first appear; empty without codes).
+#: of its code (codes numbered in the order they first appear; empty without codes), ``behaviour_0`` and
+#: ``behaviour_1`` the first two dimensions of the behaviour at the episode's last step: the descriptor the
+#: grid archive files the agent under (:func:`timeline_archive_scores`).
 TIMELINE_COLUMNS = (
     "iteration",
     "phase",
@@ -40,7 +42,12 @@ TIMELINE_COLUMNS = (
     "origin",
     "kept_at",
     "z",
+    "behaviour_0",
+    "behaviour_1",
 )
+#: Cells along each dimension of the grid archive of every agent a run evaluated (:func:`timeline_archive_scores`):
+#: 32 x 32 = 1,024, the size of QDax's archives and of MAP-Elites' (``recipes/map_elites.py``).
+RUN_ARCHIVE_CELLS = (32, 32)
 
 #: ``eval``: the trained population (before a selection where one follows); ``post``: after a selection;
 #: ``recall``: after a final recall.
@@ -145,6 +152,7 @@ def timeline_rows(
     if phase not in PHASES:
         raise ValueError(f"phase must be one of {PHASES}, got {phase!r}")
     rows = []
+    final = _final_behaviour(evaluation)
     for agent, ret in enumerate(evaluation.returns.tolist()):
         entry = lineage[agent]
         success = None if evaluation.reached_goal is None else bool(evaluation.reached_goal[agent])
@@ -160,9 +168,22 @@ def timeline_rows(
                 "origin": entry.origin,
                 "kept_at": entry.kept_at,
                 "z": None if z_ids is None else int(z_ids[agent]),
+                **{
+                    f"behaviour_{d}": None
+                    if final is None or d >= final.shape[-1]
+                    else float(final[agent, d])
+                    for d in range(2)
+                },
             }
         )
     return rows
+
+
+def _final_behaviour(evaluation: Evaluation) -> torch.Tensor | None:
+    positions, lengths = getattr(evaluation, "positions", None), getattr(evaluation, "lengths", None)
+    if positions is None or lengths is None:
+        return None
+    return positions[torch.arange(len(lengths)), lengths - 1]
 
 
 def _cell(value: Any) -> str:
@@ -181,7 +202,7 @@ def append_rows(path: str | Path, rows: Iterable[dict[str, Any]]) -> None:
         >>> p = Path(tempfile.mkdtemp()) / TIMELINE
         >>> append_rows(p, [{"iteration": 2, "phase": "eval", "agent": 0, "return": -1.5, "success": None}])
         >>> p.read_text().splitlines()
-        ['iteration,phase,agent,return,success,route,born,origin,kept_at,z', '2,eval,0,-1.5,,,,,,']
+        ['iteration,phase,agent,return,success,route,born,origin,kept_at,z,behaviour_0,behaviour_1', '2,eval,0,-1.5,,,,,,,,']
     """
     path = Path(path)
     buffer = io.StringIO()
@@ -227,6 +248,8 @@ def read_timeline(path: str | Path) -> list[dict[str, Any]]:
         "born": int,
         "kept_at": int,
         "z": int,
+        "behaviour_0": float,
+        "behaviour_1": float,
     }
     with open(path, newline="") as f:
         rows = list(csv.DictReader(f))
@@ -275,6 +298,44 @@ def timeline_summary(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
         "evaluations": len(iterations),
         "evaluations_with_success": len(with_success) if has_success else None,
     }
+
+
+def timeline_archive_scores(
+    rows: Sequence[dict[str, Any]],
+    arena: Sequence[float],
+    *,
+    offset: float,
+    cells: tuple[int, int] = RUN_ARCHIVE_CELLS,
+) -> dict[str, float] | None:
+    """Coverage, QD-score and best return of the elitist grid archive of every agent a run evaluated.
+
+    The QD field's way to score a population method beside MAP-Elites (a "passive archive"): every ``eval`` and
+    ``post`` row with a descriptor (``behaviour_0``, ``behaviour_1``) goes into the cell of its descriptor on a
+    ``cells`` grid over ``arena``, each cell keeping its best return (:func:`~torchrl_htse.metrics.grid_archive_scores`,
+    ``offset`` the task's QD-score offset). None when no row has a descriptor (a timeline written before them).
+
+    Examples:
+        >>> rows = [{"phase": "eval", "return": r, "behaviour_0": x, "behaviour_1": 0.5} for r, x in
+        ...         [(-1.0, 0.1), (-3.0, 0.12), (-2.0, 0.9)]]
+        >>> s = timeline_archive_scores(rows, (0, 1, 0, 1), offset=-10.0, cells=(2, 2))
+        >>> s["coverage"], s["qd_score"], s["max_return"], s["agents"]
+        (0.5, 17.0, -1.0, 3)
+    """
+    from torchrl_htse.metrics import grid_archive_scores
+
+    filed = [
+        r
+        for r in rows
+        if r.get("phase") in ("eval", "post")
+        and r.get("behaviour_0") is not None
+        and r.get("behaviour_1") is not None
+    ]
+    if not filed:
+        return None
+    final = torch.tensor([[r["behaviour_0"], r["behaviour_1"]] for r in filed], dtype=torch.float64)
+    returns = torch.tensor([r["return"] for r in filed], dtype=torch.float64)
+    scores = grid_archive_scores(final, returns, arena, cells=cells, offset=offset)
+    return {**scores, "max_return": float(returns.max()), "agents": len(filed)}
 
 
 def _state(row: dict[str, Any]) -> tuple[Any, ...]:
