@@ -36,7 +36,7 @@ lint: $(STAMP)
 	$(PY) -m ruff format --check torchrl_htse tests benchmarks recipes examples
 
 bench: $(STAMP)
-	for b in env_throughput population_throughput collection_speed evaluation_speed ppo_speed dpp_speed embedding_speed novelty_coverage fresh_agents study_throughput ray_collection; do \
+	for b in env_throughput locomotion_speed population_throughput collection_speed evaluation_speed ppo_speed dpp_speed embedding_speed novelty_coverage fresh_agents study_throughput ray_collection; do \
 		$(PY) benchmarks/$$b.py || exit 1; done
 	@echo "(the method comparison takes hours: python benchmarks/compare.py --env point --seeds 5)"
 
