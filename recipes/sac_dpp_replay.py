@@ -22,13 +22,15 @@
     python recipes/sac_dpp_replay.py --env gym:Pendulum-v1 --replay uniform
 
 Writes ``runs/sac_<replay>_<env>-<time>/``: config.json, metrics.csv (per iteration: losses, alpha,
-``replay/sample_ms``, ``replay/num_greedy``), eval.csv, checkpoints/last.pt (networks, optimiser, buffer),
+``replay/sample_ms``, ``replay/num_greedy``, ``replay/coverage``: the share of a 10 x 10 grid over the task's
+arena that the iteration's replayed positions fall in), eval.csv, checkpoints/last.pt (networks, optimiser, buffer),
 summary.json (``final``: return and success of the last evaluation). ``--resume RUN`` continues from the
 last checkpoint with a fresh collector (new episodes: not bit for bit the unbroken run).
 """
 
 from __future__ import annotations
 
+import csv
 import dataclasses
 import time
 from dataclasses import dataclass
@@ -53,6 +55,7 @@ from torchrl_htse.experiment import (
     require_positive_ints,
     seed_everything,
 )
+from torchrl_htse.metrics import grid_cells
 from torchrl_htse.tasks import Task, resolve_task
 
 #: the entries of SACLoss's output that metrics.csv records (train/<name>, means over the iteration's updates)
@@ -225,6 +228,14 @@ def evaluate(actor, task: Task, episodes: int, seed: int) -> dict[str, float]:
     return out
 
 
+def mean_replay_coverage(metrics: Path) -> float | None:
+    """The mean of ``replay/coverage`` over the iterations of ``metrics.csv`` that trained (a resumed run's too)."""
+    with open(metrics, newline="") as f:
+        values = [float(row["replay/coverage"]) for row in csv.DictReader(f) if row.get("replay/coverage")]
+    values = [v for v in values if v == v]  # before the first update the column is NaN
+    return sum(values) / len(values) if values else None
+
+
 def main(cfg: Config) -> dict[str, Any]:
     with RecipeRun(cfg, f"sac_{cfg.replay}") as run:
         cfg = run.cfg
@@ -258,11 +269,15 @@ def main(cfg: Config) -> dict[str, Any]:
 
         summary: dict[str, Any] = {"replay": cfg.replay, "env": task.name}
         frames = first * cfg.frames_per_iteration
+        # the replayed states' spread: the share of a 10 x 10 grid over the task's arena their positions fall in
+        arena = task.arena if task.behaviour_key in env.observation_spec.keys(True) else None
         columns = (
             [f"train/{k}" for k in LOSSES]
             + ["replay/sample_ms"]
             + ["replay/num_greedy"] * (cfg.replay == "dpp")
+            + ["replay/coverage"] * (arena is not None)
         )
+
         for iteration, batch in run.iterations(collector, first):
             rb.extend(batch.reshape(-1))
             frames += batch.numel()
@@ -271,11 +286,14 @@ def main(cfg: Config) -> dict[str, Any]:
             if frames >= cfg.init_random_frames and len(rb) >= cfg.batch_size:
                 sums = dict.fromkeys(LOSSES, 0.0)
                 sample_seconds = 0.0
+                cells: set[int] = set()
                 with run.timed("update", threads=cfg.train_threads or 1):
                     for _ in range(cfg.updates_per_iteration):
                         start = time.perf_counter()
                         sample = rb.sample()
                         sample_seconds += time.perf_counter() - start
+                        if arena is not None:
+                            cells.update(grid_cells(sample[task.behaviour_key][..., :2], arena).tolist())
                         losses = loss(sample)
                         total = losses["loss_actor"] + losses["loss_qvalue"] + losses["loss_alpha"]
                         optimizer.zero_grad()
@@ -289,6 +307,8 @@ def main(cfg: Config) -> dict[str, Any]:
                 row["replay/sample_ms"] = 1e3 * sample_seconds / cfg.updates_per_iteration
                 if cfg.replay == "dpp":
                     row["replay/num_greedy"] = sampler.num_greedy
+                if arena is not None:
+                    row["replay/coverage"] = len(cells) / 100
             run.log(iteration, row)
             if iteration % cfg.eval_interval == 0 or iteration == cfg.iterations:
                 final = evaluate(actor, task, cfg.eval_episodes, seed=cfg.seed + 1)
@@ -299,6 +319,9 @@ def main(cfg: Config) -> dict[str, Any]:
                 }
             run.checkpoint(iteration, loss=loss, optimizer=optimizer, replay=rb)
         collector.shutdown()
+        summary["replay_coverage"] = (
+            mean_replay_coverage(run.path / "metrics.csv") if arena is not None else None
+        )
         summary |= {"frames": frames, "seconds": run.timings(), "config": dataclasses.asdict(cfg)}
         run.write_json("summary.json", summary)
     return summary

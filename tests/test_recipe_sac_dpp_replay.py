@@ -63,6 +63,9 @@ def test_dpp_replay_runs_as_a_script(tmp_path):
     assert summary["frames"] == 3 * 64
     assert math.isnan(float(rows[0]["train/loss_qvalue"])), "no update before init_random_frames"
     assert [float(r["replay/num_greedy"]) for r in rows[1:]] == [32.0, 32.0], "every batch from the greedy"
+    coverage = [float(r["replay/coverage"]) for r in rows[1:]]
+    assert all(0.01 <= c <= 1.0 for c in coverage), "a share of the 100 cells over POINT's arena"
+    assert summary["replay_coverage"] == pytest.approx(sum(coverage) / len(coverage))
 
 
 @pytest.mark.parametrize("replay", ["uniform", "prioritized"])
