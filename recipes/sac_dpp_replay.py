@@ -47,6 +47,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.modules import MLP, ProbabilisticActor, TanhNormal, ValueOperator
 from torchrl.objectives import SACLoss, SoftUpdate
 
+from torchrl_htse._provenance import source_commit
 from torchrl_htse.dpp import DPPSampler, TensorPrioritizedSampler
 from torchrl_htse.experiment import (
     RecipeRun,
@@ -323,6 +324,7 @@ def main(cfg: Config) -> dict[str, Any]:
             mean_replay_coverage(run.path / "metrics.csv") if arena is not None else None
         )
         summary |= {"frames": frames, "seconds": run.timings(), "config": dataclasses.asdict(cfg)}
+        summary["commit"] = source_commit()  # the code that finished the run
         run.write_json("summary.json", summary)
     return summary
 
