@@ -23,19 +23,26 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")  # before NumPy starts its BLAS threads: they spin against other load
 
 import argparse  # noqa: E402
+import importlib.util  # noqa: E402
 import pathlib  # noqa: E402
+import sys  # noqa: E402
 
 import torch  # noqa: E402
 from _results import measured_commit, write_results  # noqa: E402
 from _timing import interleaved_best_seconds  # noqa: E402
 from tensordict import TensorDict  # noqa: E402
-from tensordict.nn import NormalParamExtractor, TensorDictModule  # noqa: E402
-from torch import nn  # noqa: E402
 from torchrl.data import Bounded, LazyTensorStorage, RandomSampler, TensorDictReplayBuffer  # noqa: E402
-from torchrl.modules import MLP, ProbabilisticActor, TanhNormal, ValueOperator  # noqa: E402
 from torchrl.objectives import SACLoss, SoftUpdate  # noqa: E402
 
 from torchrl_htse.dpp import DPPSampler, TensorPrioritizedSampler  # noqa: E402
+
+#: the recipe whose SAC update the DPP batches are measured against
+_recipe = importlib.util.spec_from_file_location(
+    "sac_dpp_replay", pathlib.Path(__file__).resolve().parents[1] / "recipes" / "sac_dpp_replay.py"
+)
+SAC_RECIPE = importlib.util.module_from_spec(_recipe)
+sys.modules["sac_dpp_replay"] = SAC_RECIPE  # its dataclasses look their module up
+_recipe.loader.exec_module(SAC_RECIPE)
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 RESULTS = REPO / "benchmarks" / "results" / "dpp_replay_speed.json"
@@ -65,24 +72,11 @@ def transitions(n: int, seed: int) -> TensorDict:
 
 
 def sac_update(hidden: int) -> tuple[SACLoss, SoftUpdate, torch.optim.Optimizer]:
-    """The recipe's SAC: TanhNormal actor and two Q-networks of two hidden layers, one Adam, SoftUpdate."""
+    """The recipe's own SAC (``recipes/sac_dpp_replay.py``: its networks, loss, targets and Adam)."""
     spec = Bounded(-1.0, 1.0, shape=(ACTION,))
-    actor_net = nn.Sequential(
-        MLP(OBSERVATION, 2 * ACTION, num_cells=[hidden, hidden]), NormalParamExtractor()
-    )
-    actor = ProbabilisticActor(
-        TensorDictModule(actor_net, in_keys=["observation"], out_keys=["loc", "scale"]),
-        in_keys=["loc", "scale"],
-        spec=spec,
-        distribution_class=TanhNormal,
-        distribution_kwargs={"low": spec.space.low, "high": spec.space.high},
-    )
-    qvalue = ValueOperator(
-        MLP(OBSERVATION + ACTION, 1, num_cells=[hidden, hidden]), in_keys=["observation", "action"]
-    )
-    loss = SACLoss(actor, qvalue, num_qvalue_nets=2, loss_function="l2", delay_qvalue=True)
-    loss.make_value_estimator(gamma=0.99)
-    return loss, SoftUpdate(loss, tau=0.005), torch.optim.Adam(loss.parameters(), lr=3e-4)
+    example = TensorDict({"observation": torch.zeros(2, OBSERVATION)}, batch_size=[2])
+    actor, qvalue = SAC_RECIPE.make_sac(spec, hidden, example)
+    return SAC_RECIPE.make_sac_loss(actor, qvalue, gamma=0.99, tau=0.005, lr=3e-4)
 
 
 def run(args: argparse.Namespace) -> dict:

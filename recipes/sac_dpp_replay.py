@@ -190,9 +190,9 @@ def make_sampler(cfg: Config):
     )  # fmt: skip
 
 
-def make_sac(env, hidden: int) -> tuple[ProbabilisticActor, ValueOperator]:
-    """The actor (TanhNormal within the action bounds) and one Q-network (SACLoss makes two of it)."""
-    action_spec = env.action_spec_unbatched
+def make_sac(action_spec, hidden: int, example) -> tuple[ProbabilisticActor, ValueOperator]:
+    """The actor (TanhNormal within ``action_spec``'s bounds) and one Q-network (SACLoss makes two of it), their
+    lazy layers sized on ``example`` (a tensordict with an ``observation``, e.g. an env's reset)."""
     actions = action_spec.shape[-1]
     actor_net = nn.Sequential(
         MLP(out_features=2 * actions, num_cells=[hidden, hidden]), NormalParamExtractor()
@@ -206,10 +206,19 @@ def make_sac(env, hidden: int) -> tuple[ProbabilisticActor, ValueOperator]:
         return_log_prob=False,
     )
     qvalue = ValueOperator(MLP(out_features=1, num_cells=[hidden, hidden]), in_keys=["observation", "action"])
-    with torch.no_grad():  # lazy layers take their sizes from one reset
-        td = env.reset()
-        qvalue(actor(td))
+    with torch.no_grad():  # lazy layers take their sizes from the example
+        qvalue(actor(example.select("observation").clone()))
     return actor, qvalue
+
+
+def make_sac_loss(
+    actor: ProbabilisticActor, qvalue: ValueOperator, *, gamma: float, tau: float, lr: float
+) -> tuple[SACLoss, SoftUpdate, torch.optim.Optimizer]:
+    """TorchRL's ``SACLoss`` (two Q-networks, delayed targets, learned entropy coefficient), its ``SoftUpdate``
+    and one Adam over all its parameters."""
+    loss = SACLoss(actor, qvalue, num_qvalue_nets=2, loss_function="l2", delay_qvalue=True)
+    loss.make_value_estimator(gamma=gamma)
+    return loss, SoftUpdate(loss, tau=tau), torch.optim.Adam(loss.parameters(), lr=lr)
 
 
 def evaluate(actor, task: Task, episodes: int, seed: int) -> dict[str, float]:
@@ -247,11 +256,8 @@ def main(cfg: Config) -> dict[str, Any]:
 
         # 1. the agent, its loss (two Q-networks, targets, learned entropy coefficient) and its optimiser
         env = task.build((cfg.num_envs,), seed=cfg.seed)
-        actor, qvalue = make_sac(env, cfg.hidden)
-        loss = SACLoss(actor, qvalue, num_qvalue_nets=2, loss_function="l2", delay_qvalue=True)
-        loss.make_value_estimator(gamma=cfg.gamma)
-        target = SoftUpdate(loss, tau=cfg.tau)
-        optimizer = torch.optim.Adam(loss.parameters(), lr=cfg.lr)
+        actor, qvalue = make_sac(env.action_spec_unbatched, cfg.hidden, env.reset())
+        loss, target, optimizer = make_sac_loss(actor, qvalue, gamma=cfg.gamma, tau=cfg.tau, lr=cfg.lr)
 
         # 2. the replay buffer: the sampler is the one thing --replay changes
         sampler = make_sampler(cfg)
