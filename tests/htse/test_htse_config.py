@@ -35,6 +35,8 @@ from torchrl_htse.htse import HTSEConfig
         ("gym_kwargs", '{"a": 1}'),
         ("seed", -1),
         ("train_threads", 0),
+        ("keep_successful", "yes"),
+        ("hold_kept", 1),
     ],
 )
 def test_config_validation_names_the_field(field, value):

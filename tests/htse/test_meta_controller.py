@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import pytest
 import torch
 
@@ -25,6 +27,7 @@ def build(
     hold_success=False,
     hold_kept=True,
     selection="dpp",
+    keep_successful=False,
 ):
     torch.manual_seed(seed)
     z_actor = ZConditionedActor(6, 2, num_cells=(32,), return_log_prob=True)
@@ -53,6 +56,7 @@ def build(
         hold_success=hold_success,
         hold_kept=hold_kept,
         selection=selection,
+        keep_successful=keep_successful,
     )
     return controller
 
@@ -422,3 +426,56 @@ def test_random_selection_draws_apart_from_the_codes_and_repeats_after_a_checkpo
         ValueError, match=r"selection must be one of \['dpp', 'top_return', 'random'\], got 'best'"
     ):
         build(selection="best")
+
+
+def test_keep_successful_keeps_every_agent_at_the_goal_and_mutates_only_the_others():
+    controller = build(num_keep=1, selection="top_return", keep_successful=True)
+    controller.initialize()
+    rollout, returns = controller.evaluate()
+    best = int(returns.argmax())
+    at_goal = torch.zeros(N, dtype=torch.bool)
+    others = [i for i in range(N) if i != best]
+    at_goal[others[:2]] = True  # two agents the rule does not choose are at the goal
+    before = {i: controller.collector.population.get_agent(i).clone() for i in range(N)}
+    event = controller.select_and_mutate(iteration=3, rollout=rollout, reached_goal=at_goal)
+    assert event.protected == others[:2]
+    assert event.kept == sorted([best, *others[:2]]) and event.mutated == others[2:]
+    for i in event.kept:
+        torch.testing.assert_close(controller.collector.population.get_agent(i), before[i])
+    # without it (the paper's), the same evaluation keeps the K chosen alone
+    plain = build(num_keep=1, selection="top_return")
+    plain.initialize()
+    event = plain.select_and_mutate(iteration=3, rollout=rollout, reached_goal=at_goal)
+    assert event.protected == [] and event.kept == [best] and len(event.mutated) == N - 1
+    # the recipes' call: an Evaluation carries the flags
+    evaluation = SimpleNamespace(rollout=rollout, route_classes=None, reached_goal=at_goal)
+    assert controller.select(6, evaluation).protected == others[:2]
+    # a selection without the success flags (a task with no success test) keeps the K alone
+    assert controller.select_and_mutate(iteration=6, rollout=rollout).protected == []
+    with pytest.raises(ValueError, match=r"reached_goal: needs one flag per agent \(4\), got shape \(3,\)"):
+        controller.select_and_mutate(
+            iteration=9, rollout=rollout, reached_goal=torch.ones(3, dtype=torch.bool)
+        )
+    with pytest.raises(ValueError, match="keep_successful must be a bool, got 1"):
+        build(keep_successful=1)
+    controller.collector.shutdown()
+    plain.collector.shutdown()
+
+
+def test_keep_successful_leaves_returning_elites_only_the_slots_short_of_the_goal():
+    controller = build(num_keep=2, theta=0.9, elitist=True, keep_successful=True)
+    controller.initialize()
+    first = controller.select_and_mutate(iteration=3)
+    population = controller.collector.population
+    for i in range(N):  # "training" moves every agent, and each is now far worse than when it was kept
+        population.set_agent(i, population.get_agent(i).apply(lambda p: p + 0.5 * torch.randn_like(p)))
+    controller.collector.update_policy_weights_()
+    rollout, _ = controller.evaluate()
+    rollout["next", "reward"] = rollout["next", "reward"] - 100.0
+    at_goal = torch.tensor([True, True, True, False])  # yet three are at the goal
+    second = controller.select_and_mutate(iteration=6, rollout=rollout, reached_goal=at_goal)
+    # both earlier kept agents are chosen, but only one slot is short of the goal: one comes back, in slot 3
+    assert second.kept == [0, 1, 2] and second.protected == [0, 1, 2]
+    assert list(second.restored) == [3] and second.mutated == []
+    assert second.restored[3][1] in first.kept
+    controller.collector.shutdown()

@@ -81,6 +81,11 @@ class HTSEConfig(PopulationConfig):
     hold_kept: bool = True
     """with a hold: every selection anchors the agents it keeps (off: only agents at the goal are held, by
     ``hold_success``; selections then leave the kept agents free to explore)"""
+    keep_successful: bool = False
+    """a selection keeps every agent at the task's goal in the evaluation it selects on, beside the K it chooses,
+    and mutates only agents short of it (off: the paper's, which mutates all N - K not chosen; on POINT's
+    comparison 117 of the 300 agents HTSE's selections mutated were at the goal). Tasks without a success
+    test ignore it"""
     exploration_scale: float | None = 1.0
     """initial action-noise scale (pre-tanh) of every new agent: behaviour cloning fits the mean only;
     1.0 is the data policy's initial scale; None keeps the cloned head's"""
@@ -118,7 +123,7 @@ class HTSEConfig(PopulationConfig):
         check_non_negative("hold_coef", self.hold_coef)
         if self.hold_iterations is not None:
             require_positive_ints(self, "hold_iterations")
-        for name in ("hold_success", "hold_kept"):
+        for name in ("hold_success", "hold_kept", "keep_successful"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{name} must be a bool, got {getattr(self, name)!r}")
         if self.final_recall and not self.elitist:

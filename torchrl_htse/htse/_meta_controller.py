@@ -193,6 +193,8 @@ class SelectionEvent:
     elite_returns: list[float] = field(default_factory=list)
     #: a final recall (:meth:`MetaController.recall`): nothing mutated, earlier kept agents brought back
     recall: bool = False
+    #: ``keep_successful``: the agents in ``kept`` that the rule did not choose, kept for being at the goal
+    protected: list[int] = field(default_factory=list)
 
     def to_dict(self) -> dict[str, Any]:
         out = asdict(self)
@@ -260,6 +262,11 @@ class MetaController:
     for while the hold lasts; with ``hold_success``, :meth:`observe` also anchors every agent that reaches the
     task's goal at an evaluation between selections. Off by default (not in the paper).
 
+    With ``keep_successful=True`` a selection also keeps, beyond the K it chooses, every agent at the task's goal
+    in the evaluation it selects on: only agents short of the goal are mutated (or receive a returning elite).
+    The paper's selection mutates all N - K not chosen, at the goal or not, so an agent at the goal that
+    duplicates a kept one's route is replaced by a fresh one that may never find a way. Off by default.
+
     Args:
         z_actor: the trained z-aligned policy pi_psi(s, z).
         vae: the trained trajectory VAE (its encoder mean embeds trajectories).
@@ -285,6 +292,8 @@ class MetaController:
             anchors, which kept and returning agents keep).
         selection: how the kept agents are chosen, one of :data:`SELECTION_RULES` (:func:`choose_kept`):
             ``"dpp"`` is the paper's; the others are ablations.
+        keep_successful: a selection keeps every agent at the goal too (see above); a selection made without
+            the evaluation's ``reached_goal`` (a task with no success test) keeps only the K it chooses.
     """
 
     def __init__(
@@ -308,6 +317,7 @@ class MetaController:
         hold_success: bool = False,
         hold_kept: bool = True,
         selection: str = "dpp",
+        keep_successful: bool = False,
     ) -> None:
         n = collector.num_agents
         if selection not in SELECTION_RULES:
@@ -325,7 +335,11 @@ class MetaController:
             raise ValueError(f"hold must be a TrajectoryHold or None, got {type(hold).__name__}")
         if hold is not None and hold.num_agents != n:
             raise ValueError(f"hold: holds {hold.num_agents} agents, the collector {n}; they must match")
-        for name, flag in (("hold_success", hold_success), ("hold_kept", hold_kept)):
+        for name, flag in (
+            ("hold_success", hold_success),
+            ("hold_kept", hold_kept),
+            ("keep_successful", keep_successful),
+        ):
             if not isinstance(flag, bool):
                 raise ValueError(f"{name} must be a bool, got {flag!r}")
         if elitist and ppo.critic_population is None:
@@ -349,6 +363,7 @@ class MetaController:
         self.hold_success = hold_success
         self.hold_kept = hold_kept
         self.selection = selection
+        self.keep_successful = keep_successful
         #: the draws of ``selection="random"``, apart from the codes' so that the codes stay those of the DPP run
         self.selection_generator = torch.Generator().manual_seed(self.generator.initial_seed() + 1)
         self.z = torch.zeros(n, z_actor.z_dim)
@@ -392,6 +407,7 @@ class MetaController:
         route_classes: torch.Tensor | None = None,
         *,
         mutate: bool = True,
+        reached_goal: torch.Tensor | None = None,
     ) -> SelectionEvent:
         """One selection (Eq. (6)-(9)) and mutation of the ``N - K`` agents not chosen.
 
@@ -405,6 +421,9 @@ class MetaController:
         Keyword Args:
             mutate: ``False`` leaves the agents not chosen as they are, except where a chosen earlier agent
                 comes back (elitist selection): :meth:`recall`.
+            reached_goal: ``[N]`` bool, which agents ended that rollout at the task's goal; with
+                ``keep_successful`` those the DPP did not choose are kept too (``event.protected``), and
+                earlier kept agents come back only into the slots left.
         """
         if rollout is None:
             rollout, returns = self.evaluate()
@@ -423,8 +442,10 @@ class MetaController:
             self.selection_generator,
         )
         kept = sorted(i for i in chosen if i < self.num_agents)
+        protected = self._protected(kept, reached_goal)
+        kept = sorted(kept + protected)
         free = [i for i in range(self.num_agents) if i not in set(kept)]
-        back = [elites[i - self.num_agents] for i in chosen if i >= self.num_agents]
+        back = [elites[i - self.num_agents] for i in chosen if i >= self.num_agents][: len(free)]
         restored = dict(zip(restoration_slots(free, [e.slot for e in back]), back))
         mutated = [i for i in free if i not in restored] if mutate else []
         routes = None if route_classes is None else torch.as_tensor(route_classes).tolist()
@@ -454,9 +475,21 @@ class MetaController:
             restored={s: [e.iteration, e.slot] for s, e in restored.items()},
             elite_returns=[e.ret for e in elites],
             recall=not mutate,
+            protected=protected,
         )
         self.events.append(event)
         return event
+
+    def _protected(self, chosen: list[int], reached_goal: torch.Tensor | None) -> list[int]:
+        """The agents at the goal that the rule did not choose, which ``keep_successful`` keeps too."""
+        if not self.keep_successful or reached_goal is None:
+            return []
+        at_goal = torch.as_tensor(reached_goal, dtype=torch.bool).flatten()
+        if at_goal.numel() != self.num_agents:
+            raise ValueError(
+                f"reached_goal: needs one flag per agent ({self.num_agents}), got shape {tuple(at_goal.shape)}"
+            )
+        return [i for i in at_goal.nonzero().flatten().tolist() if i not in set(chosen)]
 
     def recall(self, iteration: int, evaluation: Any) -> SelectionEvent:
         """The last selection of an elitist run: the agents the previous selection kept compete with the
@@ -478,7 +511,13 @@ class MetaController:
             raise ValueError(
                 "recall: needs elitist=True (the agents of the previous selection are what it recalls)"
             )
-        return self.select_and_mutate(iteration, evaluation.rollout, evaluation.route_classes, mutate=False)
+        return self.select_and_mutate(
+            iteration,
+            evaluation.rollout,
+            evaluation.route_classes,
+            mutate=False,
+            reached_goal=getattr(evaluation, "reached_goal", None),
+        )
 
     def _anchor_selected(
         self,
@@ -538,8 +577,14 @@ class MetaController:
 
     def select(self, iteration: int, evaluation: Any) -> SelectionEvent:
         """:meth:`select_and_mutate` on an evaluation of the current agents (anything with ``rollout`` and
-        ``route_classes``, such as :class:`~torchrl_htse.experiment.Evaluation`)."""
-        return self.select_and_mutate(iteration, evaluation.rollout, evaluation.route_classes)
+        ``route_classes``, such as :class:`~torchrl_htse.experiment.Evaluation`; its ``reached_goal``, where it
+        has one, for ``keep_successful``)."""
+        return self.select_and_mutate(
+            iteration,
+            evaluation.rollout,
+            evaluation.route_classes,
+            reached_goal=getattr(evaluation, "reached_goal", None),
+        )
 
     def step(self, iteration: int) -> SelectionEvent | None:
         """Select and mutate when ``iteration`` (1-based count of finished iterations) is a multiple of ``interval``

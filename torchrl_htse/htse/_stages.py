@@ -159,4 +159,5 @@ def make_meta_controller(
         hold_success=cfg.hold_success,
         hold_kept=cfg.hold_kept,
         selection=cfg.selection,
+        keep_successful=cfg.keep_successful,
     )
