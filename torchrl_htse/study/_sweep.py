@@ -36,6 +36,21 @@ def parse_grid_value(text: str) -> Any:
         return text
 
 
+def grid_flag(field: str, value: str) -> tuple[str, ...]:
+    """The command-line flags of one grid value: ``--field value``, or for a boolean ``--field`` /
+    ``--no-field`` (the recipes' boolean flags take no value).
+
+    Examples:
+        >>> grid_flag("gae_lambda", "0.95"), grid_flag("keep_successful", "true"), grid_flag("hold_kept", "false")
+        (('--gae-lambda', '0.95'), ('--keep-successful',), ('--no-hold-kept',))
+    """
+    flag = field.replace("_", "-")
+    parsed = parse_grid_value(value)
+    if isinstance(parsed, bool):
+        return (f"--{flag}",) if parsed else (f"--no-{flag}",)
+    return (f"--{flag}", value)
+
+
 def parse_grid(items: Sequence[str]) -> dict[str, list[str]]:
     """``["gae_lambda=0.95,1.0", "lr=1e-3"]`` -> ``{"gae_lambda": ["0.95", "1.0"], "lr": ["1e-3"]}``.
 
@@ -132,7 +147,7 @@ def sweep_specs(
     specs = []
     for cell in grid_cells(grid):
         for seed in seeds:
-            flags = [x for field, value in cell.items() for x in (f"--{field.replace('_', '-')}", value)]
+            flags = [x for field, value in cell.items() for x in grid_flag(field, value)]
             specs.append(
                 RunSpec(
                     f"{cell_name(cell)} seed {seed}",
