@@ -107,8 +107,10 @@ def test_sweep_commits_name_the_code_of_the_runs_that_recorded_it(tmp_path):
 
 def test_grid_fields_must_be_flags_of_the_recipe(tmp_path):
     script = tmp_path / "recipe.py"
-    script.write_text("print('options:\\n  --gae-lambda FLOAT\\n  --lr FLOAT')\n")  # as argparse lists them
-    check_grid_fields(script, {"gae_lambda": ["1.0"], "lr": ["1e-3"]})
+    script.write_text(  # as the recipes' --help lists them, a boolean field with its negation
+        "print('options:\\n  --gae-lambda FLOAT\\n  --lr FLOAT\\n  --keep-successful, --no-keep-successful')\n"
+    )
+    check_grid_fields(script, {"gae_lambda": ["1.0"], "lr": ["1e-3"], "keep_successful": ["true"]})
     with pytest.raises(ValueError, match=r"--grid fields \['clip'\] are not flags of"):
         check_grid_fields(script, {"gae_lambda": ["1.0"], "clip": ["0.2"]})
     broken = tmp_path / "broken.py"

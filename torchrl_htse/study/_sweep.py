@@ -117,7 +117,9 @@ def check_grid_fields(script: Path, grid: Mapping[str, Sequence[str]], *, cwd: P
     )
     if result.returncode != 0:
         raise ValueError(f"{script} --help failed:\n{result.stderr[-2000:]}")
-    unknown = [f for f in grid if f"--{f.replace('_', '-')}" not in result.stdout.split()]
+    # a boolean field is listed as "--field, --no-field"
+    flags = {token.strip(",") for token in result.stdout.split()}
+    unknown = [f for f in grid if f"--{f.replace('_', '-')}" not in flags]
     if unknown:
         raise ValueError(f"--grid fields {unknown} are not flags of {script} (see {script.name} --help)")
 
