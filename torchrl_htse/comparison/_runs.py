@@ -32,10 +32,16 @@ HTSE_METHODS: tuple[str, ...] = ("HTSE", "HTSE-paper")
 #: population methods' archive of every agent they evaluated; they need a task with a descriptor box
 ARCHIVE_METHODS: tuple[str, ...] = ("MAP-Elites",)
 #: config fields a method sets over its recipe's and task's defaults (passed as flags, checked on resume):
-#: HTSE-paper selects among the current agents only, recalls nothing, holds nothing and selects every M
-#: iterations up to the end (paper Sec. III-B)
+#: HTSE-paper selects among the current agents only, recalls nothing, holds nothing, mutates every agent it does
+#: not choose and selects every M iterations up to the end (paper Sec. III-B)
 METHOD_SETTINGS: dict[str, dict[str, Any]] = {
-    "HTSE-paper": {"elitist": False, "final_recall": False, "hold_coef": 0.0, "final_iterations": 0},
+    "HTSE-paper": {
+        "elitist": False,
+        "final_recall": False,
+        "hold_coef": 0.0,
+        "keep_successful": False,
+        "final_iterations": 0,
+    },
 }
 #: the population budget every method gets, as recipe config fields
 SHARED_FIELDS: tuple[str, ...] = (

@@ -117,8 +117,9 @@ POINT = navigation_task(
     POINT_ROUTES,
     defaults={
         "population": POINT_BUDGET,
-        # the hold on kept agents, picked on the tuning seeds: benchmarks/results/tuning_hold_point/
-        "htse": {**POINT_HTSE_DEFAULTS, "hold_coef": 10.0},
+        # the hold on kept agents (benchmarks/results/tuning_hold_point/) and selections that mutate no agent at
+        # the goal (benchmarks/results/tuning_keep_point/), picked on the tuning seeds
+        "htse": {**POINT_HTSE_DEFAULTS, "hold_coef": 10.0, "keep_successful": True},
         # picked by equal tuning: benchmarks/results/tuning_point/
         "dvd": {"gae_lambda": 1.0},
         "qd": {"gae_lambda": 1.0},
