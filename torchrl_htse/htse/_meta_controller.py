@@ -489,7 +489,19 @@ class MetaController:
             raise ValueError(
                 f"reached_goal: needs one flag per agent ({self.num_agents}), got shape {tuple(at_goal.shape)}"
             )
-        return [i for i in at_goal.nonzero().flatten().tolist() if i not in set(chosen)]
+        chosen_set = set(chosen)
+        return [i for i in at_goal.nonzero().flatten().tolist() if i not in chosen_set]
+
+    def _select_on(self, iteration: int, evaluation: Any, *, mutate: bool) -> SelectionEvent:
+        """:meth:`select_and_mutate` on an evaluation the caller made: its rollout, route classes and, where it
+        has them, which agents reached the goal."""
+        return self.select_and_mutate(
+            iteration,
+            evaluation.rollout,
+            evaluation.route_classes,
+            mutate=mutate,
+            reached_goal=getattr(evaluation, "reached_goal", None),
+        )
 
     def recall(self, iteration: int, evaluation: Any) -> SelectionEvent:
         """The last selection of an elitist run: the agents the previous selection kept compete with the
@@ -511,13 +523,7 @@ class MetaController:
             raise ValueError(
                 "recall: needs elitist=True (the agents of the previous selection are what it recalls)"
             )
-        return self.select_and_mutate(
-            iteration,
-            evaluation.rollout,
-            evaluation.route_classes,
-            mutate=False,
-            reached_goal=getattr(evaluation, "reached_goal", None),
-        )
+        return self._select_on(iteration, evaluation, mutate=False)
 
     def _anchor_selected(
         self,
@@ -579,12 +585,7 @@ class MetaController:
         """:meth:`select_and_mutate` on an evaluation of the current agents (anything with ``rollout`` and
         ``route_classes``, such as :class:`~torchrl_htse.experiment.Evaluation`; its ``reached_goal``, where it
         has one, for ``keep_successful``)."""
-        return self.select_and_mutate(
-            iteration,
-            evaluation.rollout,
-            evaluation.route_classes,
-            reached_goal=getattr(evaluation, "reached_goal", None),
-        )
+        return self._select_on(iteration, evaluation, mutate=True)
 
     def step(self, iteration: int) -> SelectionEvent | None:
         """Select and mutate when ``iteration`` (1-based count of finished iterations) is a multiple of ``interval``
