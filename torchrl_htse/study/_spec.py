@@ -89,12 +89,17 @@ class RunSpec:
         return run if run is not None and (run / "summary.json").exists() else None
 
     def conflicts(self) -> dict[str, tuple[Any, Any]]:
-        """``{key: (saved, expected)}`` where an existing run's config differs from :attr:`expect`."""
+        """``{key: (saved, expected)}`` where an existing run's config differs from :attr:`expect`; a key the
+        saved config lacks (a run made before the recipe had that field) is saved as :data:`ABSENT`."""
         run = find_run(self.folder)
         if run is None or not self.expect:
             return {}
         config = json.loads((run / "config.json").read_text())
-        return {k: (config.get(k), v) for k, v in self.expect.items() if config.get(k) != v}
+        return {k: (config.get(k, ABSENT), v) for k, v in self.expect.items() if config.get(k, ABSENT) != v}
+
+
+#: what :meth:`RunSpec.conflicts` reports as saved for a field the run's config does not have
+ABSENT = "(not in the run's config: made before the recipe had this field)"
 
 
 @dataclass(frozen=True)
