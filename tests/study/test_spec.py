@@ -7,8 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from torchrl_htse.study import RunSpec, Study
-from torchrl_htse.study._spec import ABSENT
+from torchrl_htse.study import ABSENT, RunSpec, Study
 
 SCRIPT = Path("recipes/dvd_ppo.py")
 

@@ -27,7 +27,7 @@ from ._backends import Backend, LocalBackend, RayBackend
 from ._cli import add_study_arguments, backend_from_args
 from ._execute import WALL_TIME, Attempt, RunFailed, run_attempt
 from ._run import RunResult, StudyReport, run_study
-from ._spec import RunSpec, Study, find_run
+from ._spec import ABSENT, RunSpec, Study, find_run
 from ._statistics import (
     BOOTSTRAP_SAMPLES,
     PERMUTATION_SAMPLES,
@@ -50,6 +50,7 @@ from ._sweep import (
 )
 
 __all__ = [
+    "ABSENT",
     "BOOTSTRAP_SAMPLES",
     "PERMUTATION_SAMPLES",
     "RESERVED_FIELDS",
