@@ -37,6 +37,7 @@ from torchrl_htse.htse import HTSEConfig
         ("train_threads", 0),
         ("keep_successful", "yes"),
         ("hold_kept", 1),
+        ("hold_first_episode", "on"),
     ],
 )
 def test_config_validation_names_the_field(field, value):

@@ -28,6 +28,7 @@ def build(
     hold_kept=True,
     selection="dpp",
     keep_successful=False,
+    hold_first_episode=False,
 ):
     torch.manual_seed(seed)
     z_actor = ZConditionedActor(6, 2, num_cells=(32,), return_log_prob=True)
@@ -57,6 +58,7 @@ def build(
         hold_kept=hold_kept,
         selection=selection,
         keep_successful=keep_successful,
+        hold_first_episode=hold_first_episode,
     )
     return controller
 
@@ -350,6 +352,38 @@ def test_observe_holds_agents_at_the_goal_but_not_on_a_selections_own_evaluation
     assert without.hold.since.tolist() == [-1] * N
     controller.collector.shutdown()
     without.collector.shutdown()
+
+
+@pytest.mark.parametrize("first_episode", [False, True])
+def test_at_the_goal_by_the_same_route_an_agent_keeps_its_first_episode_if_asked(first_episode):
+    from types import SimpleNamespace
+
+    controller = build(num_keep=2, hold_coef=1.0, hold_success=True, hold_first_episode=first_episode)
+    controller.initialize()
+    first, _ = controller.evaluate()
+    later = first.clone()
+    later["action"] = later["action"] * 0.5  # the agents drifted since: other actions, the same routes
+    at_goal = torch.tensor([True, True, False, False])
+    routes = torch.tensor([1, 2, 0, 0])
+    controller.observe(5, SimpleNamespace(rollout=first, reached_goal=at_goal, route_classes=routes))
+    assert [controller.hold.label_of(i) for i in range(N)] == [1, 2, None, None]
+    # agent 0 still at the goal by route 1; agent 1 now by another route
+    controller.observe(
+        10, SimpleNamespace(rollout=later, reached_goal=at_goal, route_classes=torch.tensor([1, 0, 0, 0]))
+    )
+    hold = controller.hold
+    assert hold.since.tolist() == [10, 10, -1, -1]  # both held at full weight again
+    assert [hold.label_of(i) for i in range(N)] == [1, 0, None, None]
+    valid = first[0, 0]["collector", "mask"]
+    kept = first if first_episode else later  # agent 0: its first episode, or the drifted one
+    torch.testing.assert_close(hold.anchor_of(0)["episode"]["action"], kept[0, 0]["action"][valid])
+    torch.testing.assert_close(hold.anchor_of(1)["episode"]["action"], later[1, 0]["action"][valid])
+    # the labels survive a checkpoint
+    other = build(seed=1, hold_coef=1.0, hold_success=True, hold_first_episode=first_episode)
+    other.load_state_dict(controller.state_dict())
+    assert [other.hold.label_of(i) for i in range(N)] == [1, 0, None, None]
+    controller.collector.shutdown()
+    other.collector.shutdown()
 
 
 def test_a_returning_elite_comes_back_with_its_own_anchor_and_the_hold_survives_a_checkpoint():

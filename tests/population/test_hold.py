@@ -89,6 +89,34 @@ def test_weights_fade_over_the_duration_and_release_ends_the_hold():
     torch.testing.assert_close(forever.weights(), torch.zeros(N))
 
 
+def test_renew_restarts_the_weight_on_the_same_episode_and_labels_follow_the_anchor():
+    actor = make_actor()
+    episode = episodes(actor)
+    hold = TrajectoryHold(actor, coef=2.0, duration=10)
+    hold.anchor(0, episode[0], iteration=0, label=3)
+    hold.anchor(1, episode[1], iteration=0)
+    assert (hold.label_of(0), hold.label_of(1), hold.label_of(2)) == (3, None, None)
+    hold.set_iteration(10)
+    torch.testing.assert_close(hold.weights(), torch.zeros(N))  # faded out
+    hold.renew(0, iteration=10)
+    torch.testing.assert_close(hold.weights(), torch.tensor([2.0, 0.0, 0.0]))
+    torch.testing.assert_close(hold.anchor_of(0)["episode"]["action"], episode[0]["action"])
+    saved = hold.anchor_of(0)
+    assert saved["label"] == 3 and saved["iteration"] == 10
+    hold.set_anchor(2, saved)  # an anchor moved to another slot keeps its label
+    assert hold.label_of(2) == 3
+    hold.release(0)
+    assert hold.label_of(0) is None and not hold.is_held(0)
+    with pytest.raises(ValueError, match="renew: agent 0 has no anchor"):
+        hold.renew(0, iteration=11)
+    with pytest.raises(ValueError, match="label must be None or a non-negative int"):
+        hold.anchor(1, episode[1], iteration=0, label=-2)
+    state = hold.state_dict()
+    del state["labels"]  # a checkpoint from before anchors had labels
+    hold.load_state_dict(state)
+    assert hold.label_of(2) is None and hold.is_held(2)
+
+
 def test_only_valid_steps_are_held_and_longer_episodes_widen_the_storage():
     actor = make_actor()
     episode = episodes(actor, steps=30)

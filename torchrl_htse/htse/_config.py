@@ -81,6 +81,11 @@ class HTSEConfig(PopulationConfig):
     hold_kept: bool = True
     """with a hold: every selection anchors the agents it keeps (off: only agents at the goal are held, by
     ``hold_success``; selections then leave the kept agents free to explore)"""
+    hold_first_episode: bool = False
+    """with a hold and ``hold_success``: an agent that stays at the goal by the same route class stays anchored
+    to the episode it first reached it with, and later evaluations only renew the hold's weight (off: each
+    evaluation's episode replaces the anchor, so the hold follows a slow drift that can carry an agent off its
+    route or style, as a waiting agent on the intersection speeds up until it no longer waits)"""
     keep_successful: bool = False
     """a selection keeps every agent at the task's goal in the evaluation it selects on, beside the K it chooses,
     and mutates only agents short of it (off: the paper's, which mutates all N - K not chosen; on POINT's
@@ -123,7 +128,7 @@ class HTSEConfig(PopulationConfig):
         check_non_negative("hold_coef", self.hold_coef)
         if self.hold_iterations is not None:
             require_positive_ints(self, "hold_iterations")
-        for name in ("hold_success", "hold_kept", "keep_successful"):
+        for name in ("hold_success", "hold_kept", "hold_first_episode", "keep_successful"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{name} must be a bool, got {getattr(self, name)!r}")
         if self.final_recall and not self.elitist:

@@ -260,7 +260,12 @@ class MetaController:
     selection anchors each kept agent to the episode it was selected on (a returning one to its own from when
     it was kept) and releases the mutated ones, so that PPO keeps the kept agents near what they were kept
     for while the hold lasts; with ``hold_success``, :meth:`observe` also anchors every agent that reaches the
-    task's goal at an evaluation between selections. Off by default (not in the paper).
+    task's goal at an evaluation between selections. Off by default (not in the paper). By default each such
+    evaluation's episode replaces the agent's anchor, so the hold follows a slow drift, evaluation after
+    evaluation, that can carry an agent off its route or style (on the intersection a waiting agent speeds up
+    until it no longer waits); with ``hold_first_episode=True`` an agent that stays at the goal by the same
+    route class stays anchored to the episode it first reached it with, and later evaluations only renew the
+    hold's weight.
 
     With ``keep_successful=True`` a selection also keeps, beyond the K it chooses, every agent at the task's goal
     in the evaluation it selects on: only agents short of the goal are mutated (or receive a returning elite).
@@ -290,6 +295,8 @@ class MetaController:
         hold_success: with a ``hold``, :meth:`observe` anchors agents at the goal too.
         hold_kept: with a ``hold``, a selection anchors the agents it keeps (off: only :meth:`observe`'s
             anchors, which kept and returning agents keep).
+        hold_first_episode: with ``hold_success``, an agent still at the goal by the route class it is
+            anchored to keeps its episode, and the evaluation only renews the weight (see above).
         selection: how the kept agents are chosen, one of :data:`SELECTION_RULES` (:func:`choose_kept`):
             ``"dpp"`` is the paper's; the others are ablations.
         keep_successful: a selection keeps every agent at the goal too (see above); a selection made without
@@ -316,6 +323,7 @@ class MetaController:
         hold: TrajectoryHold | None = None,
         hold_success: bool = False,
         hold_kept: bool = True,
+        hold_first_episode: bool = False,
         selection: str = "dpp",
         keep_successful: bool = False,
     ) -> None:
@@ -338,6 +346,7 @@ class MetaController:
         for name, flag in (
             ("hold_success", hold_success),
             ("hold_kept", hold_kept),
+            ("hold_first_episode", hold_first_episode),
             ("keep_successful", keep_successful),
         ):
             if not isinstance(flag, bool):
@@ -362,6 +371,7 @@ class MetaController:
         self.hold = hold
         self.hold_success = hold_success
         self.hold_kept = hold_kept
+        self.hold_first_episode = hold_first_episode
         self.selection = selection
         self.keep_successful = keep_successful
         #: the draws of ``selection="random"``, apart from the codes' so that the codes stay those of the DPP run
@@ -546,15 +556,22 @@ class MetaController:
 
     def observe(self, iteration: int, evaluation: Any) -> None:
         """After an evaluation (an :class:`~torchrl_htse.experiment.Evaluation`): with a hold and
-        ``hold_success``, anchor every agent at the task's goal to that episode. The evaluation a selection of
-        this iteration was made on is skipped (the selection anchored what it kept; the others changed)."""
+        ``hold_success``, anchor every agent at the task's goal to that episode, labelled with its route class
+        (with ``hold_first_episode``, one still at the goal by the route class it is anchored to only has its
+        weight renewed). The evaluation a selection of this iteration was made on is skipped (the selection
+        anchored what it kept; the others changed)."""
         if self.hold is None or not self.hold_success or evaluation.reached_goal is None:
             return
         if self.events and self.events[-1].iteration == iteration:
             return
         episodes = evaluation.rollout[:, 0]
+        routes = getattr(evaluation, "route_classes", None)
         for agent in evaluation.reached_goal.nonzero().flatten().tolist():
-            self.hold.anchor(agent, episodes[agent], iteration=iteration)
+            route = 0 if routes is None else int(routes[agent])  # a task without route classes: one class
+            if self.hold_first_episode and self.hold.label_of(agent) == route:
+                self.hold.renew(agent, iteration=iteration)
+            else:
+                self.hold.anchor(agent, episodes[agent], iteration=iteration, label=route)
 
     def set_iteration(self, iteration: int) -> None:
         """The training iteration about to be trained (the hold fades with it); call it before each update."""

@@ -158,6 +158,7 @@ def make_meta_controller(
         hold=hold,
         hold_success=cfg.hold_success,
         hold_kept=cfg.hold_kept,
+        hold_first_episode=cfg.hold_first_episode,
         selection=cfg.selection,
         keep_successful=cfg.keep_successful,
     )

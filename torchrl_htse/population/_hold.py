@@ -6,7 +6,9 @@ wall). :class:`TrajectoryHold` anchors an agent to one of its own deterministic 
 at every PPO gradient step, the behaviour-cloning loss of Eq. (3) between the agent's deterministic action
 now and the action it took then, on that episode's states. The weight fades linearly from ``coef`` to 0
 over ``duration`` iterations after the anchor was set, so the agent is held while its route is new and
-free afterwards; anchoring it again (e.g. at the next evaluation where it still succeeds) renews it.
+free afterwards; anchoring it again (e.g. at the next evaluation where it still succeeds) renews it, and so
+does :meth:`renew`, which restarts the weight and keeps the episode. Each anchor may carry a ``label`` (an
+int, such as the route class of its episode) that the caller reads back with :meth:`label_of`.
 
 It is a :class:`PopulationPPO` ``regularizer``: a term of the parameters alone, evaluated at every gradient
 step and added to the population loss, so agents stay independent (agent ``i``'s term depends only on its
@@ -105,12 +107,18 @@ class TrajectoryHold:
         self.inputs: TensorDictBase | None = None  #: ``[N, T]`` anchored actor inputs
         self.actions: torch.Tensor | None = None  #: ``[N, T, A]`` anchored actions
         self.mask: torch.Tensor | None = None  #: ``[N, T]`` valid steps
+        self.labels = torch.full((self.num_agents,), -1, dtype=torch.long)  #: each anchor's label, -1: none
 
     # ------------------------------------------------------------------ anchors
-    def anchor(self, agent: int, episode: TensorDictBase, *, iteration: int) -> None:
+    def anchor(
+        self, agent: int, episode: TensorDictBase, *, iteration: int, label: int | None = None
+    ) -> None:
         """Anchor ``agent`` to ``episode`` ``[T]`` (its own deterministic rollout: the actor's inputs, the
-        actions and, if present, the ``("collector", "mask")`` of valid steps), from ``iteration`` on."""
+        actions and, if present, the ``("collector", "mask")`` of valid steps), from ``iteration`` on;
+        ``label``, a non-negative int (or ``None``), says what the episode is (:meth:`label_of`)."""
         agent = self._check_agent(agent)
+        if label is not None and (isinstance(label, bool) or not isinstance(label, int) or label < 0):
+            raise ValueError(f"label must be None or a non-negative int, got {label!r}")
         if episode.batch_dims != 1:
             raise ValueError(
                 f"episode: expected one trajectory with batch size [T], got {list(episode.batch_size)}"
@@ -136,6 +144,26 @@ class TrajectoryHold:
         self.actions[agent] = _pad_tensor(episode.get(self.action_key), length)
         self.mask[agent] = _pad_tensor(mask.bool(), length, fill=False)
         self.since[agent] = int(iteration)
+        self.labels[agent] = -1 if label is None else label
+
+    def renew(self, agent: int, *, iteration: int) -> None:
+        """Hold ``agent`` at full weight again from ``iteration`` on, on the episode it is anchored to.
+
+        Raises:
+            ValueError: if ``agent`` has no anchor.
+        """
+        if not self.is_held(agent):
+            raise ValueError(f"renew: agent {agent} has no anchor (anchor it first)")
+        self.since[agent] = int(iteration)
+
+    def is_held(self, agent: int) -> bool:
+        """Whether ``agent`` has an anchor (its weight may have faded to 0)."""
+        return bool(self.since[self._check_agent(agent)] >= 0)
+
+    def label_of(self, agent: int) -> int | None:
+        """The label ``agent``'s anchor was set with (``None``: no anchor, or none given)."""
+        label = int(self.labels[self._check_agent(agent)])
+        return label if self.is_held(agent) and label >= 0 else None
 
     def anchor_of(self, agent: int) -> dict[str, Any] | None:
         """``agent``'s anchor (its episode and since when), to restore it later with :meth:`set_anchor`."""
@@ -146,7 +174,7 @@ class TrajectoryHold:
         episode = self.inputs[agent, :valid].clone()
         episode.set(self.action_key, self.actions[agent, :valid].clone())
         episode.set(MASK, self.mask[agent, :valid].clone())
-        return {"episode": episode, "iteration": int(self.since[agent])}
+        return {"episode": episode, "iteration": int(self.since[agent]), "label": self.label_of(agent)}
 
     def set_anchor(self, agent: int, anchor: dict[str, Any] | None, *, iteration: int | None = None) -> None:
         """Give ``agent`` an anchor :meth:`anchor_of` returned (from ``iteration`` on if given, else since it
@@ -155,7 +183,7 @@ class TrajectoryHold:
             self.release(agent)
             return
         since = anchor["iteration"] if iteration is None else iteration
-        self.anchor(agent, anchor["episode"], iteration=since)
+        self.anchor(agent, anchor["episode"], iteration=since, label=anchor.get("label"))
 
     def release(self, agent: int) -> None:
         """``agent`` is held no more (e.g. it was mutated)."""
@@ -212,6 +240,7 @@ class TrajectoryHold:
             "inputs": None if self.inputs is None else self.inputs.clone(),
             "actions": None if self.actions is None else self.actions.clone(),
             "mask": None if self.mask is None else self.mask.clone(),
+            "labels": self.labels.clone(),
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
@@ -220,6 +249,8 @@ class TrajectoryHold:
         self.since = state["since"].clone()
         self.iteration = int(state["iteration"])
         self.inputs, self.actions, self.mask = state["inputs"], state["actions"], state["mask"]
+        # checkpoints written before anchors had labels hold none
+        self.labels = state.get("labels", torch.full((self.num_agents,), -1, dtype=torch.long)).clone()
 
     # ------------------------------------------------------------------ helpers
     def _check_agent(self, agent: int) -> int:
