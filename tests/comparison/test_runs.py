@@ -31,7 +31,7 @@ def test_htse_paper_is_the_htse_recipe_without_the_added_mechanisms(monkeypatch)
         configs[method] = parse_config(HTSEConfig)
     fields = ("elitist", "final_recall", "hold_coef", "keep_successful", "final_iterations")
     assert {f: getattr(configs["HTSE"], f) for f in fields} == {
-        "elitist": True, "final_recall": True, "hold_coef": 10.0, "keep_successful": False, "final_iterations": 0,
+        "elitist": True, "final_recall": True, "hold_coef": 10.0, "keep_successful": True, "final_iterations": 0,
     }  # fmt: skip
     assert {f: getattr(configs["HTSE-paper"], f) for f in fields} == METHOD_SETTINGS["HTSE-paper"]
     assert configs["HTSE-paper"].iterations == configs["HTSE"].iterations == budget["iterations"]

@@ -149,6 +149,8 @@ MAZE = navigation_task(
             # the hold on agents at the goal only, picked on the tuning seeds: benchmarks/results/tuning_hold_maze/
             "hold_coef": 10.0,
             "hold_kept": False,
+            # selections that mutate no agent at the goal: benchmarks/results/tuning_keep_maze/
+            "keep_successful": True,
         },
         # picked by equal tuning (benchmarks/results/tuning_maze/); QD-PPO's 0.95 is PPO's default, written
         # out so that the recipe keeps running the pick
