@@ -14,12 +14,11 @@ from typing import Any
 import torch
 from tensordict import TensorDictBase
 
-from torchrl_htse.experiment import Evaluation, Population
+from torchrl_htse.experiment import Population
 
-from ._agent_pool import replacement_slots
-from ._archive import OutcomeArchive, _check_points, rollout_outcomes
+from ._archive import OutcomeArchive, _check_points
 from ._pareto import _check_objectives
-from ._trainer import DIVERSITY, QUALITY, ParetoSelection, ParetoSelectionEvent, QDConfig, draw_halves
+from ._trainer import ParetoSelection, QDConfig
 
 __all__ = [
     "ReferenceAgentPool",
@@ -215,37 +214,10 @@ class ReferenceParetoSelection(ParetoSelection):
         super().__init__(cfg, population)
         self.pool = ReferenceAgentPool(capacity=cfg.pool_capacity)
 
-    def select(self, iteration: int, evaluation: Evaluation) -> ParetoSelectionEvent:
-        ppo, collector = self.population.ppo, self.population.collector
-        current = self.pool.add(
-            ppo.actor_population.params.data,
-            evaluation.returns,
-            rollout_outcomes(evaluation.rollout, position_key=self.outcome_key)[:, 0],
-        ).tolist()
-        selected = self.pool.select(self.num_agents, self.archive).tolist()
-        replacements = replacement_slots(current, selected)
+    def _swap_in(self, replacements: list[tuple[int, int]]) -> None:
+        """Copies each replacing pool agent into its slot on its own, with a fresh optimiser state."""
         for slot, agent_id in replacements:
-            ppo.reset_agent(slot, actor=self.pool.get(agent_id))
-        collector.update_policy_weights_()
-        self.critic.set_groups(draw_halves(self.num_agents, self.generator))
-        objectives = self.pool.objectives(self.archive)
-        position = {int(i): p for p, i in enumerate(self.pool.ids.tolist())}
-        rows = objectives[[position[i] for i in selected]]
-        mutated = [slot for slot, _ in replacements]
-        event = ParetoSelectionEvent(
-            iteration=iteration,
-            selected=selected,
-            kept=[slot for slot in range(self.num_agents) if slot not in mutated],
-            mutated=mutated,
-            replacements=[(int(s), int(a)) for s, a in replacements],
-            returns=rows[:, 0].tolist(),
-            novelty=rows[:, 1].tolist(),
-            pool_size=len(self.pool),
-            quality=self.critic.agents_of(QUALITY),
-            diversity=self.critic.agents_of(DIVERSITY),
-        )
-        self.events.append(event)
-        return event
+            self.population.ppo.reset_agent(slot, actor=self.pool.get(agent_id))
 
     def state_dict(self) -> dict[str, Any]:
         # the pool's agents are views of the batch they were added with: clone each
