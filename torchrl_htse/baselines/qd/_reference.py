@@ -17,7 +17,7 @@ from tensordict import TensorDictBase
 from torchrl_htse.experiment import Population
 
 from ._archive import OutcomeArchive, _check_points
-from ._pareto import _check_objectives
+from ._pareto import _check_objectives, _fronts_by_matrix
 from ._trainer import ParetoSelection, QDConfig
 
 __all__ = [
@@ -39,19 +39,7 @@ def reference_non_dominated_sort(objectives: torch.Tensor) -> torch.Tensor:
         >>> reference_non_dominated_sort(points).tolist()
         [0, 0, 0, 1, 2]
     """
-    objectives = _check_objectives(objectives)
-    m = objectives.shape[0]
-    a, b = objectives.unsqueeze(1), objectives.unsqueeze(0)
-    dominates = (a >= b).all(-1) & (a > b).any(-1)  # [i, j]: i dominates j
-    remaining = dominates.sum(0)  # how many not-yet-ranked candidates dominate j
-    front = torch.full((m,), -1, dtype=torch.long)
-    rank = 0
-    while (front < 0).any():
-        current = (remaining == 0) & (front < 0)
-        front[current] = rank
-        remaining = remaining - dominates[current].sum(0)
-        rank += 1
-    return front
+    return _fronts_by_matrix(_check_objectives(objectives))
 
 
 def reference_crowding_distance(objectives: torch.Tensor, fronts: torch.Tensor) -> torch.Tensor:
