@@ -69,6 +69,16 @@ def test_pareto_order_takes_whole_fronts_then_the_most_isolated():
     assert crowding[order[2]] >= crowding[order[3]]
 
 
+def assert_fronts_follow_dominance(points: torch.Tensor, fronts: torch.Tensor) -> None:
+    """The fronts by the definition: nothing in a front or after dominates its members, front f - 1 does."""
+    a, b = points.unsqueeze(1), points.unsqueeze(0)
+    dominates = (a >= b).all(-1) & (a > b).any(-1)  # [i, j]: i dominates j
+    for j in range(points.shape[0]):
+        dominators = fronts[dominates[:, j]]
+        assert (dominators < fronts[j]).all()
+        assert fronts[j] == 0 or (dominators == fronts[j] - 1).any()
+
+
 @settings(max_examples=60, deadline=None)
 @given(
     st.integers(1, 3),
@@ -78,6 +88,7 @@ def test_pareto_order_is_the_reference_s_with_ties(num_objectives, values):
     points = torch.tensor(values, dtype=torch.float32).reshape(-1, 3)[:, :num_objectives]
     fronts = non_dominated_sort(points)
     assert torch.equal(fronts, reference_non_dominated_sort(points))
+    assert_fronts_follow_dominance(points, fronts)
     assert torch.equal(crowding_distance(points, fronts), reference_crowding_distance(points, fronts))
     assert torch.equal(pareto_order(points), reference_pareto_order(points))
 
