@@ -12,11 +12,15 @@ percentile-bootstrap interval, each against uniform replay by an exact permutati
 coverage (``replay_coverage``, where the task has an arena) and the wall time. ``<out-dir>/curves.png``: the
 median over seeds of each replay's evaluation return, one panel per task.
 
-Tune on seeds 100-101 only, each replay equally (flags after ``--`` go to every run):
+Tuning, equal for every replay (``--tune``): two values of each replay's own knob (:data:`TUNING`: PER's
+priority exponent, the DPP's theta, and for uniform replay, which has no knob, the learning rate) on seeds
+100 and 101, every task, in ``<out-dir>/tuning/<replay>/<field>=<value>/`` (each one such out-dir); per task
+and replay the cell with the highest mean success rate, then mean return, is picked into
+``tuning/choice.json`` / ``choice.md``, and the seeds' runs take the picked flags from there (``--choice``).
+Flags after ``--`` go to every run:
 
+    python benchmarks/dpp_replay.py --tune --jobs 2
     python benchmarks/dpp_replay.py --seeds 5 --jobs 2
-    python benchmarks/dpp_replay.py --tasks point --replays dpp --seeds 2 --first-seed 100 \\
-        --out-dir runs/dpp_tuning/theta0.3 -- --dpp-theta 0.3
     python benchmarks/dpp_replay.py --table-only
 """
 
@@ -24,6 +28,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import dataclasses
 import json
 import statistics
 import sys
@@ -54,6 +59,13 @@ TASKS: dict[str, tuple[str, ...]] = {
     "gym:Pendulum-v1": ("--position-key", "observation"),
 }
 METRICS: tuple[str, ...] = ("return", "success_rate")
+#: the equal tuning: per replay its own knob (a config field of the recipe) and the two values tried
+TUNING: dict[str, tuple[str, tuple[str, ...]]] = {
+    "uniform": ("lr", ("0.0003", "0.001")),
+    "prioritized": ("per_alpha", ("0.6", "1.0")),
+    "dpp": ("dpp_theta", ("0.5", "0.8")),
+}
+TUNING_SEEDS: tuple[int, ...] = (100, 101)
 
 
 def task_folder(task: str) -> str:
@@ -72,14 +84,22 @@ def seed_folder(out_dir: Path, task: str, replay: str, seed: int) -> Path:
 
 
 def specs(
-    out_dir: Path, tasks: list[str], replays: list[str], seeds: list[int], extra: list[str]
+    out_dir: Path,
+    tasks: list[str],
+    replays: list[str],
+    seeds: list[int],
+    extra: list[str],
+    tuned: dict[str, dict[str, list[str]]] | None = None,
 ) -> list[RunSpec]:
-    """One run per (task, replay, seed), everything but ``--replay`` equal."""
+    """One run per (task, replay, seed), everything but ``--replay`` (and its ``tuned[task][replay]`` flags) equal."""
     runs = []
     for task in tasks:
         for replay in replays:
+            picked = (tuned or {}).get(task, {}).get(replay, [])
             for seed in seeds:
-                flags = ("--env", task, *TASKS.get(task, ()), "--replay", replay, "--seed", str(seed), *extra)
+                flags = (
+                    "--env", task, *TASKS.get(task, ()), "--replay", replay, "--seed", str(seed), *picked, *extra,
+                )  # fmt: skip
                 runs.append(
                     RunSpec(
                         f"{task} {replay} seed {seed}",
@@ -90,6 +110,98 @@ def specs(
                     )
                 )
     return runs
+
+
+def tuning_cells(replays: list[str]) -> list[tuple[str, str, tuple[str, ...]]]:
+    """``(replay, cell, flags)`` of every tuning cell, two per replay.
+
+    Examples:
+        >>> tuning_cells(["dpp"])
+        [('dpp', 'dpp_theta=0.5', ('--dpp-theta', '0.5')), ('dpp', 'dpp_theta=0.8', ('--dpp-theta', '0.8'))]
+    """
+    cells = []
+    for replay in replays:
+        field, values = TUNING[replay]
+        cells += [(replay, f"{field}={v}", (f"--{field.replace('_', '-')}", v)) for v in values]
+    return cells
+
+
+def tuning_specs(tuning_dir: Path, tasks: list[str], replays: list[str], extra: list[str]) -> list[RunSpec]:
+    """Every tuning cell on every task and tuning seed: ``<tuning-dir>/<replay>/<cell>/<task>/<replay>/seed<k>``."""
+    runs = []
+    for replay, cell, flags in tuning_cells(replays):
+        cell_runs = specs(
+            Path(tuning_dir) / replay / cell, tasks, [replay], list(TUNING_SEEDS), [*flags, *extra]
+        )
+        runs += [dataclasses.replace(r, name=f"{r.name} {cell}") for r in cell_runs]
+    return runs
+
+
+def tuning_choice(tuning_dir: Path, tasks: list[str], replays: list[str]) -> dict[str, dict[str, Any]]:
+    """Per task and replay: every finished cell's means over the tuning seeds, and the pick (highest mean
+    success rate, then mean return; a cell with fewer finished seeds than another is not picked)."""
+    choice: dict[str, dict[str, Any]] = {}
+    for task in tasks:
+        for replay in replays:
+            cells = []
+            for _, cell, flags in tuning_cells([replay]):
+                table = rows(Path(tuning_dir) / replay / cell, [task], [replay])
+                if not table:
+                    continue
+                row = table[0]
+                means = {m: row[m]["mean"] for m in METRICS if m in row}
+                cells.append({"cell": cell, "flags": list(flags), "seeds": row["seeds"], **means})
+            if not cells:
+                continue
+            most = max(len(c["seeds"]) for c in cells)
+            best = max(
+                (c for c in cells if len(c["seeds"]) == most),
+                key=lambda c: (c.get("success_rate", 0.0), c.get("return", float("-inf"))),
+            )
+            choice.setdefault(task, {})[replay] = {
+                "picked": best["cell"],
+                "flags": best["flags"],
+                "cells": cells,
+            }
+    return choice
+
+
+def choice_markdown(choice: dict[str, dict[str, Any]]) -> str:
+    """The tuning's cells, one line each, the picked one in bold."""
+    lines = ["| task | replay | cell | seeds | success rate | return |", "|---|---|---|---|---|---|"]
+    for task, by_replay in choice.items():
+        for replay, entry in by_replay.items():
+            for c in entry["cells"]:
+                cell = f"**{c['cell']}**" if c["cell"] == entry["picked"] else c["cell"]
+                success = "-" if "success_rate" not in c else f"{c['success_rate']:.2f}"
+                ret = "-" if "return" not in c else f"{c['return']:.1f}"
+                seeds = ", ".join(str(s) for s in c["seeds"])
+                lines.append(f"| {task} | {replay} | {cell} | {seeds} | {success} | {ret} |")
+    return (
+        "\n".join(lines)
+        + "\n\nEqual tuning on seeds 100 and 101: two values of each replay's own knob (uniform: the learning rate); "
+        "per task and replay the cell with the highest mean success rate, then mean return, is picked (bold).\n"
+    )
+
+
+def aggregate_tuning(tuning_dir: Path, tasks: list[str], replays: list[str]) -> dict[str, dict[str, Any]]:
+    """Write ``choice.json`` and ``choice.md`` in ``tuning_dir``; returns the choice."""
+    choice = tuning_choice(tuning_dir, tasks, replays)
+    if not choice:
+        raise SystemExit(f"error: no finished tuning run under {tuning_dir}")
+    tuning_dir.mkdir(parents=True, exist_ok=True)
+    (tuning_dir / "choice.md").write_text(choice_markdown(choice))
+    (tuning_dir / "choice.json").write_text(json.dumps(choice, indent=2) + "\n")
+    print(f"wrote {tuning_dir / 'choice.md'}")
+    return choice
+
+
+def read_choice(path: Path | None) -> dict[str, dict[str, list[str]]]:
+    """``{task: {replay: flags}}`` from a tuning's ``choice.json``; empty where there is none (defaults)."""
+    if path is None or not Path(path).exists():
+        return {}
+    choice = json.loads(Path(path).read_text())
+    return {task: {r: e["flags"] for r, e in by.items()} for task, by in choice.items()}
 
 
 def load(out_dir: Path, task: str, replay: str) -> dict[int, dict[str, Any]]:
@@ -230,13 +342,41 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--first-seed", type=int, default=0, help="first seed (tuning: 100)")
     parser.add_argument("--out-dir", type=Path, default=OUT, help="where the runs and the table go")
     parser.add_argument("--table-only", action="store_true", help="only aggregate the finished runs")
+    parser.add_argument(
+        "--tune", action="store_true", help="run (or aggregate) the equal tuning on seeds 100-101"
+    )
+    parser.add_argument(
+        "--tuning-dir", type=Path, default=None, help="the tuning's folder (default: <out-dir>/tuning)"
+    )
+    parser.add_argument(
+        "--choice",
+        type=Path,
+        default=None,
+        help="the tuning's picks (default: <tuning-dir>/choice.json if there)",
+    )
     add_study_arguments(parser)
     args = parser.parse_args(argv)
     if args.seeds < 1:
         raise SystemExit(f"error: --seeds must be >= 1, got {args.seeds}")
+    tuning_dir = args.tuning_dir if args.tuning_dir is not None else args.out_dir / "tuning"
+    if args.tune:
+        if not args.table_only:
+            report = run_or_exit(
+                lambda: tuning_specs(tuning_dir, args.tasks, args.replays, extra), args, ROOT
+            )
+            exit_on_failed_runs(report, lambda: aggregate_tuning(tuning_dir, args.tasks, args.replays))
+        aggregate_tuning(tuning_dir, args.tasks, args.replays)
+        return
+    choice_path = args.choice if args.choice is not None else tuning_dir / "choice.json"
+    tuned = read_choice(choice_path)
+    if args.choice is not None and not tuned:
+        raise SystemExit(f"error: --choice {args.choice} does not exist or holds no pick")
+    print(f"tuned flags from {choice_path}" if tuned else "no tuning choice: every replay at its defaults")
     seeds = list(range(args.first_seed, args.first_seed + args.seeds))
     if not args.table_only:
-        report = run_or_exit(lambda: specs(args.out_dir, args.tasks, args.replays, seeds, extra), args, ROOT)
+        report = run_or_exit(
+            lambda: specs(args.out_dir, args.tasks, args.replays, seeds, extra, tuned), args, ROOT
+        )
         exit_on_failed_runs(report, lambda: aggregate(args.out_dir, args.tasks, args.replays))
     aggregate(args.out_dir, args.tasks, args.replays)
 

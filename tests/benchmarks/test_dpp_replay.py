@@ -66,3 +66,40 @@ def test_the_table_tests_each_replay_against_uniform(tmp_path):
     dpp_replay.aggregate(tmp_path, ["point"], ["uniform", "dpp"])
     assert (tmp_path / "curves.png").stat().st_size > 0
     assert json.loads((tmp_path / "dpp_replay.json").read_text())["commit"] == "abc1234"
+
+
+def test_the_tuning_gives_each_replay_two_values_of_its_own_knob_on_the_tuning_seeds(tmp_path):
+    specs = dpp_replay.tuning_specs(tmp_path, ["point", "maze"], ["uniform", "prioritized", "dpp"], [])
+    assert len(specs) == 2 * 3 * 2 * 2 and len({s.name for s in specs}) == len(specs)
+    theta = [s for s in specs if "dpp_theta=0.8" in s.name and s.name.startswith("point")]
+    assert {s.folder.relative_to(tmp_path).as_posix() for s in theta} == {
+        "dpp/dpp_theta=0.8/point/dpp/seed100",
+        "dpp/dpp_theta=0.8/point/dpp/seed101",
+    }
+    assert all(s.args[-2:] == ("--dpp-theta", "0.8") for s in theta)
+    uniform = [s for s in specs if " uniform " in s.name]
+    assert {s.args[-1] for s in uniform} == {"0.0003", "0.001"} and all("--lr" in s.args for s in uniform)
+
+
+def test_the_tuning_picks_success_then_return_and_the_seeds_take_the_pick(tmp_path):
+    cells = {"dpp_theta=0.5": (0.5, -40.0), "dpp_theta=0.8": (0.5, -30.0)}
+    for cell, (success, ret) in cells.items():
+        for seed in dpp_replay.TUNING_SEEDS:
+            _finished(tmp_path / "dpp" / cell, "point", "dpp", seed, ret=ret, success=success, coverage=0.2)
+    _finished(tmp_path / "uniform" / "lr=0.001", "point", "uniform", 100, ret=0.0, success=1.0, coverage=0.1)
+    for seed in dpp_replay.TUNING_SEEDS:
+        _finished(
+            tmp_path / "uniform" / "lr=0.0003", "point", "uniform", seed, ret=-9.0, success=0.0, coverage=0.1
+        )
+    choice = dpp_replay.aggregate_tuning(tmp_path, ["point"], ["uniform", "prioritized", "dpp"])
+    assert choice["point"]["dpp"]["picked"] == "dpp_theta=0.8", "equal success: the higher return"
+    assert choice["point"]["uniform"]["picked"] == "lr=0.0003", "a cell missing a seed is not picked"
+    assert "prioritized" not in choice["point"]
+    assert "**dpp_theta=0.8**" in (tmp_path / "choice.md").read_text()
+    tuned = dpp_replay.read_choice(tmp_path / "choice.json")
+    assert tuned == {"point": {"uniform": ["--lr", "0.0003"], "dpp": ["--dpp-theta", "0.8"]}}
+    runs = dpp_replay.specs(
+        tmp_path / "final", ["point"], ["uniform", "dpp"], [0], ["--iterations", "5"], tuned
+    )
+    assert runs[1].args[-4:] == ("--dpp-theta", "0.8", "--iterations", "5")
+    assert dpp_replay.read_choice(tmp_path / "missing.json") == {}
