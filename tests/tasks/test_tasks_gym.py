@@ -44,6 +44,16 @@ def test_gym_task_flattens_dict_observations_copies_the_position_and_reads_succe
     assert GymTask("PointMaze_UMaze-v3", position_key="achieved_goal").max_steps == 300, "the id's own limit"
 
 
+def test_building_a_gymnasium_maze_leaves_nothing_in_the_temporary_folder(tmp_path, monkeypatch):
+    import tempfile
+
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))  # gymnasium-robotics writes its model files there
+    env = umaze(max_steps=5).build((1, 2), seed=0)
+    assert env.rollout(5)["next", "position"].shape == (1, 2, 5, 2), "the env steps without its model file"
+    env.close()
+    assert list(tmp_path.iterdir()) == [] and tempfile.tempdir == str(tmp_path)
+
+
 def test_gym_task_refuses_what_it_cannot_build():
     with pytest.raises(ValueError, match="no gymnasium id"):
         GymTask("NoSuchEnv-v0")

@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
+import shutil
+import tempfile
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from functools import partial
 from typing import Any
 
@@ -92,6 +95,31 @@ def _import_gym_plugins() -> None:
     gymnasium.register_envs(gymnasium_robotics)
 
 
+@contextlib.contextmanager
+def _scratch_tempdir() -> Iterator[None]:
+    """Points :mod:`tempfile` at a private folder while a gymnasium env is built, and removes the folder after.
+
+    gymnasium-robotics' mazes (1.4) write each generated model into the system's temporary folder and never
+    remove it: one file per env built, thousands over a study. The model is loaded while the env is built,
+    so nothing needs the file afterwards.
+
+    Examples:
+        >>> import tempfile
+        >>> with _scratch_tempdir():
+        ...     inside = tempfile.gettempdir()
+        >>> import os; os.path.exists(inside), tempfile.gettempdir() != inside
+        (False, True)
+    """
+    scratch = tempfile.mkdtemp(prefix="torchrl_htse_gym_")
+    previous = tempfile.tempdir
+    tempfile.tempdir = scratch
+    try:
+        yield
+    finally:
+        tempfile.tempdir = previous
+        shutil.rmtree(scratch, ignore_errors=True)
+
+
 def make_gym_env(
     env_id: str,
     position_key: str,
@@ -103,7 +131,8 @@ def make_gym_env(
     """One gymnasium env in the layout the library expects: float ``observation``, ``position``, cut at ``max_steps``."""
     _import_gym_plugins()
     try:
-        env = GymEnv(env_id, **(gym_kwargs or {}))
+        with _scratch_tempdir():  # gymnasium-robotics' mazes leave their model files there
+            env = GymEnv(env_id, **(gym_kwargs or {}))
     except TypeError as error:  # gymnasium.make passes the kwargs to the env's constructor
         raise ValueError(f"gym_kwargs: {env_id!r} refuses {gym_kwargs or {}} ({error})") from None
     action_spec = env.action_spec
