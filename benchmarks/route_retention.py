@@ -3,7 +3,9 @@
 Reads each run directory's ``timeline.csv`` and ``selections.json`` and, with
 :func:`~torchrl_htse.experiment._timeline.success_spans`, lists every stretch of evaluations in which one
 agent was at the goal and how it ended: in training with no selection in between, in the training right
-after a selection that kept it, replaced by a selection, or at the end of the run. Prints a line per run and
+after a selection that kept it, replaced by a selection, or at the end of the run, and the routes it took
+while at the goal (a stretch is the goal held, whatever the route; a change of route inside it is counted
+apart, ``changed_route_at_the_goal``). Prints a line per run and
 writes ``--out`` (JSON: per run, the timeline summary, the spans and the count of each ending).
 
 Run: ``python benchmarks/route_retention.py RUN_DIR [RUN_DIR ...] --out results/<name>/retention.json``
@@ -35,6 +37,7 @@ def run_row(run_dir: Path) -> dict:
         "spans": len(spans),
         "ends": {end: ends.get(end, 0) for end in SPAN_ENDS},
         "back_at_the_next_evaluation": sum(span["back"] for span in spans),
+        "changed_route_at_the_goal": sum(len(span["routes"]) > 1 for span in spans),
         "evaluations_per_span": sorted(span["evaluations"] for span in spans),
         "span_list": spans,
     }
@@ -51,7 +54,8 @@ def main() -> None:
         print(
             f"{row['run']}: {summary['evaluations_with_success']} of {summary['evaluations']} evaluations with an "
             f"agent at the goal; {row['spans']} stretches at the goal, ended {row['ends']}, "
-            f"{row['back_at_the_next_evaluation']} back at the next evaluation; retention {summary['retention']}"
+            f"{row['back_at_the_next_evaluation']} back at the next evaluation, {row['changed_route_at_the_goal']} "
+            f"changed route at the goal; retention {summary['retention']}"
         )
     write_results(args.out, "route_retention", rows, rows_key="runs")
 

@@ -380,7 +380,7 @@ def test_success_spans_say_what_ended_each_stretch_at_the_goal():
         row(60, 0, False),
         # slot 1: at the goal at 20, replaced by the selection after 40, the new agent at the goal to the end
         row(10, 1, False), row(20, 1, True), row(30, 1, True), row(40, 1, True), row(50, 1, True, born=45),
-        row(60, 1, True, born=45),
+        row(60, 1, True, born=45, route="below"),
         {**row(60, 1, False, born=60), "phase": "post"},  # not the trained population: ignored
     ]  # fmt: skip
     spans = success_spans(rows, selections=[45])
@@ -391,3 +391,6 @@ def test_success_spans_say_what_ended_each_stretch_at_the_goal():
         (1, 50, 60, 2, "end", False),
     ]
     assert set(SPAN_ENDS) >= {s["end"] for s in spans}
+    assert [s["routes"] for s in spans] == [["above"], ["above"], ["above"], ["above", "below"]], (
+        "a change of route at the goal stays in the stretch, and is listed"
+    )

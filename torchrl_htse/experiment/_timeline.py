@@ -408,8 +408,9 @@ def success_spans(rows: Sequence[dict[str, Any]], selections: Sequence[int] = ()
     """Every stretch of consecutive evaluations (``eval`` rows) in which one agent of a slot was at the goal.
 
     Each span has its ``agent`` slot, ``start`` and ``stop`` iteration, ``evaluations`` (how many), its
-    ``route``, how it ended (``end``: one of :data:`SPAN_ENDS`, ``selections`` being the iterations selections
-    followed) and ``back``: whether that agent was at the goal again at the evaluation after the loss (a
+    ``route`` (its first evaluation's) and ``routes`` (every route it took, in order, a change of route while
+    at the goal being a new entry: ``["wait", "cruise"]``), how it ended (``end``: one of :data:`SPAN_ENDS`,
+    ``selections`` being the iterations selections followed) and ``back``: whether that agent was at the goal again at the evaluation after the loss (a
     route training lost and found again, not evaluation noise: evaluations are deterministic).
 
     Examples:
@@ -468,6 +469,12 @@ def _span(
         "stop": iterations[stop],
         "evaluations": stop - start + 1,
         "route": first["route"],
+        "routes": _route_changes([r["route"] for r in column[start : stop + 1]]),
         "end": end,
         "back": back,
     }
+
+
+def _route_changes(routes: list[Any]) -> list[Any]:
+    """The routes in order, each run of the same route once: ``[a, a, b, a] -> [a, b, a]``."""
+    return [route for k, route in enumerate(routes) if k == 0 or route != routes[k - 1]]
