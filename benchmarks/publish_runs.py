@@ -20,7 +20,8 @@ A run directory (a folder with a ``config.json``) keeps only these files, each f
 * ``selections.csv``: each selection's numbers (``select/...``), small;
 * ``archive.csv``: MAP-Elites' elites, their descriptors and returns without their parameters (the
   comparison's archive heatmaps; ``archive.pkl`` with the parameters stays out);
-* one figure, the first of ``figures/best_trajectories.png`` (POINT, MAZE) and ``figures/speeds.png``
+* one figure (none with ``--no-figures``, for sweeps and ablations, whose tables read none), the first of
+  ``figures/best_trajectories.png`` (POINT, MAZE) and ``figures/speeds.png``
   (the intersection), which ``compare.py`` puts side by side in ``best5_trajectories.png``,
   ``figures/timeline.png`` and ``figures/archive.png`` (MAP-Elites);
 * ``zoo.pt`` only with ``--keep-zoo``, for runs a page shows a video of; and any file of a run that a
@@ -81,9 +82,10 @@ RETURNS_WITH = "selection_interval"
 PAGES = ("README.md", "docs/**/*.md", "benchmarks/**/*.md")
 
 
-def publish(source: Path, dest: Path, *, keep_zoo: bool = False) -> list[Path]:
+def publish(source: Path, dest: Path, *, keep_zoo: bool = False, figures: bool = True) -> list[Path]:
     """Copies ``source`` to ``dest``, each run directory stripped to what is published (see the module's
-    docstring) and absolute paths rewritten; returns the files written."""
+    docstring; without its figure where ``figures`` is False) and absolute paths rewritten; returns the files
+    written."""
     source, dest = source.resolve(), dest.resolve()
     if not source.is_dir():
         raise SystemExit(f"source: {source} is not a folder")
@@ -109,7 +111,7 @@ def publish(source: Path, dest: Path, *, keep_zoo: bool = False) -> list[Path]:
         run = _run_of(path, runs)
         target = dest / relative
         if run is not None and not published(
-            run, path.relative_to(run), keep_zoo=keep_zoo, pages=pages, at=target
+            run, path.relative_to(run), keep_zoo=keep_zoo, figures=figures, pages=pages, at=target
         ):
             continue
         target.parent.mkdir(parents=True, exist_ok=True)
@@ -127,7 +129,7 @@ def publish(source: Path, dest: Path, *, keep_zoo: bool = False) -> list[Path]:
     return written
 
 
-def strip(folder: Path, *, keep_zoo: bool = False) -> list[Path]:
+def strip(folder: Path, *, keep_zoo: bool = False, figures: bool = True) -> list[Path]:
     """Strip the run directories under ``folder`` in place to what is published; returns the files removed
     (a ``selections.json`` rewritten without its raw arrays is not among them). Stripping twice removes
     nothing more."""
@@ -139,7 +141,7 @@ def strip(folder: Path, *, keep_zoo: bool = False) -> list[Path]:
         if run is None or not path.is_file():
             continue
         relative = path.relative_to(run)
-        if not published(run, relative, keep_zoo=keep_zoo, pages=pages):
+        if not published(run, relative, keep_zoo=keep_zoo, figures=figures, pages=pages):
             path.unlink()
             removed.append(path)
         elif relative == Path("selections.json"):
@@ -157,16 +159,17 @@ def published(
     relative: Path,
     *,
     keep_zoo: bool = False,
+    figures: bool = True,
     pages: list[tuple[Path, str]] | None = None,
     at: Path | None = None,
 ) -> bool:
     """Whether the file ``relative`` of run directory ``run`` is published: one of :data:`KEPT`, the run's
-    figure (the first of :data:`FIGURES` it has), its zoo with ``keep_zoo``, or a file one of ``pages``
+    figure (the first of :data:`FIGURES` it has; none without ``figures``), its zoo with ``keep_zoo``, or a file one of ``pages``
     (``(page, text)``, default :func:`markdown_pages`) names by its path, where it lies or is published (``at``)."""
     name = relative.as_posix()
     if name in KEPT or (keep_zoo and name == ZOO):
         return True
-    if name in FIGURES and name == next(figure for figure in FIGURES if (run / figure).is_file()):
+    if figures and name in FIGURES and name == next(f for f in FIGURES if (run / f).is_file()):
         return True
     return _named(at or run / relative, markdown_pages() if pages is None else pages)
 
@@ -266,17 +269,23 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument(
         "--keep-zoo", action="store_true", help="keep each run's zoo.pt (a page shows its video)"
     )
+    parser.add_argument(
+        "--no-figures",
+        action="store_true",
+        help="keep no run's figure (sweeps, ablations: their tables read none; a page's figure stays)",
+    )
     args = parser.parse_args(argv)
+    figures = not args.no_figures
     if args.strip:
         if args.source is not None:
             parser.error("--strip takes folders of published runs, not SOURCE DEST")
         for folder in args.strip:
-            removed = strip(folder, keep_zoo=args.keep_zoo)
+            removed = strip(folder, keep_zoo=args.keep_zoo, figures=figures)
             print(f"removed {len(removed)} files under {folder}")
         return
     if args.source is None or args.dest is None:
         parser.error("give SOURCE and DEST, or --strip FOLDER")
-    written = publish(args.source, args.dest, keep_zoo=args.keep_zoo)
+    written = publish(args.source, args.dest, keep_zoo=args.keep_zoo, figures=figures)
     print(f"wrote {len(written)} files under {args.dest}")
 
 

@@ -196,6 +196,13 @@ def test_a_run_keeps_its_timeline_figure_where_it_has_no_other(tmp_path):
     )
 
 
+def test_without_figures_a_run_keeps_its_tables_inputs_and_no_figure(tmp_path):
+    run = make_run(tmp_path / "runs" / "seed100", "htse_maze", 0, htse=True)
+    assert published(run, Path("figures/best_trajectories.png"), pages=[])
+    assert not published(run, Path("figures/best_trajectories.png"), figures=False, pages=[])
+    assert all(published(run, Path(name), figures=False, pages=[]) for name in ("eval.csv", "timeline.csv"))
+
+
 def test_a_map_elites_run_keeps_its_elites_and_heatmap_and_not_their_parameters(tmp_path):
     run = tmp_path / "map_elites_ant_omni-20260101-000000"
     (run / "figures").mkdir(parents=True)
