@@ -17,10 +17,13 @@ if "PYTEST_XDIST_WORKER_COUNT" in os.environ and "OMP_NUM_THREADS" not in os.env
     os.environ["OMP_NUM_THREADS"] = str(max(1, usable_cores() // _workers))
 
 import shutil
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
 import torch
+from helpers import ROOT, TINY_COMPARISON
 
 
 @pytest.fixture(autouse=True, scope="session")
@@ -54,6 +57,23 @@ def ray_address():
     context = ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
     yield context.address_info["gcs_address"]
     ray.shutdown()
+
+
+@pytest.fixture(scope="session")
+def tiny_point_comparison(tmp_path_factory) -> tuple[Path, subprocess.CompletedProcess]:
+    """``benchmarks/compare.py`` on POINT, two seeds of HTSE, DvD-PPO and QD-PPO two at a time with
+    ``helpers.TINY_COMPARISON``, made once: its out-dir and the finished process. Read it only (a test that
+    writes into it works on a copy).
+
+    tests/benchmarks/test_compare.py checks the comparison; tests/study/test_backends.py checks the same DvD-PPO
+    seeds run on Ray against it (both are of ``xdist_group("ray")``, so one worker makes it)."""
+    out = tmp_path_factory.mktemp("tiny_point_comparison") / "compare_point"
+    result = subprocess.run(
+        [sys.executable, str(ROOT / "benchmarks" / "compare.py"), "--seeds", "2", "--jobs", "2", "--out-dir",
+         str(out), *TINY_COMPARISON, "--methods", "HTSE", "DvD-PPO", "QD-PPO"],
+        capture_output=True, text=True, timeout=600, check=False, cwd=ROOT,
+    )  # fmt: skip
+    return out, result
 
 
 @pytest.fixture(scope="session")

@@ -24,6 +24,15 @@ from torchrl_htse.tasks import POINT
 #: the repository root (recipes/, benchmarks/, examples/, docs/)
 ROOT = Path(__file__).resolve().parents[1]
 
+#: the budget of the tiny comparison: 4 agents x 2 envs x 40 steps x 2 iterations, a checkpoint at the start of
+#: PPO and at its end; the HTSE-only flags (data policy, embedding model, selection) go to HTSE's runs only
+TINY_COMPARISON = [
+    "--num-agents", "4", "--envs-per-agent", "2", "--steps-per-iteration", "40", "--iterations", "2",
+    "--eval-interval", "1", "--checkpoint-interval", "2",
+    "--data-frames", "3200", "--data-envs", "16", "--embedding-steps", "5", "--embedding-hidden", "16",
+    "--num-keep", "2", "--selection-interval", "2",
+]  # fmt: skip
+
 
 def load_recipe(name: str) -> ModuleType:
     """``recipes/<name>.py`` as a module (its ``Config`` and ``main``), to run a recipe in this process."""

@@ -7,20 +7,18 @@ What it calls (reading runs, statistics, tables, pages) is tested in ``tests/com
 from __future__ import annotations
 
 import json
+import shutil
 import subprocess
 import sys
 from pathlib import Path
 
-from helpers import ROOT
+import pytest
+from helpers import ROOT, TINY_COMPARISON
 
-TINY = [
-    "--num-agents", "4", "--envs-per-agent", "2", "--steps-per-iteration", "40", "--iterations", "2",
-    "--eval-interval", "1", "--checkpoint-interval", "2",
-    "--data-frames", "3200", "--data-envs", "16", "--embedding-steps", "5", "--embedding-hidden", "16",
-    "--num-keep", "2", "--selection-interval", "2",
-]  # fmt: skip
+# one worker makes the comparison the Ray tests compare against (tests/conftest.py's tiny_point_comparison)
+pytestmark = pytest.mark.xdist_group("ray")
 
-
+TINY = TINY_COMPARISON
 #: the methods run end to end here; HTSE-paper is the HTSE recipe with four flags (tests/comparison/test_runs.py)
 RUN = ("--methods", "HTSE", "DvD-PPO", "QD-PPO")
 
@@ -49,9 +47,9 @@ def table_cells(out: Path, table: int = 0) -> dict[str, list[str]]:
     return {row[0] if table != 2 else f"{row[0]} vs {row[2].split()[0]}": row[1:] for row in rows}
 
 
-def test_compare_runs_every_method_and_aggregates(tmp_path):
-    out = tmp_path / "compare_point"
-    result = run_compare("--seeds", "2", "--jobs", "2", "--out-dir", str(out), *TINY, *RUN)
+def test_compare_runs_every_method_and_aggregates(tiny_point_comparison, tmp_path):
+    made, result = tiny_point_comparison
+    out = Path(shutil.copytree(made, tmp_path / "compare_point"))  # this test runs more seeds into it
     assert result.returncode == 0, result.stdout[-2000:] + result.stderr[-3000:]
     assert "up to 2 runs at a time" in (out / "table.md").read_text()
     for name in ["median_agent_curve.png", "best5_trajectories.png", "table.md", "compare.json"]:

@@ -18,7 +18,7 @@ import time
 from pathlib import Path
 
 import pytest
-from helpers import ROOT
+from helpers import ROOT, TINY_COMPARISON
 
 from torchrl_htse.study import RayBackend, RunSpec, Study, run_study
 
@@ -29,11 +29,8 @@ pytestmark = pytest.mark.xdist_group("ray")
 DVD = ROOT / "recipes" / "dvd_ppo.py"
 
 
-#: the budget of tests/benchmarks/test_compare.py; a checkpoint at the start of PPO and at its end
-TINY = [
-    "--num-agents", "4", "--envs-per-agent", "2", "--steps-per-iteration", "40", "--iterations", "2",
-    "--eval-interval", "1", "--checkpoint-interval", "2",
-]  # fmt: skip
+#: the DvD-PPO part of the tiny comparison (helpers.TINY_COMPARISON without the HTSE-only flags)
+TINY = TINY_COMPARISON[: TINY_COMPARISON.index("--data-frames")]
 
 
 def run_compare(*args: str) -> subprocess.CompletedProcess:
@@ -49,17 +46,15 @@ def final(folder: Path) -> dict:
 
 
 def layout(out: Path) -> set[str]:
-    """Every file under ``out/runs``, the run directory's time stamp taken out."""
-    return {
-        re.sub(r"-\d{8}-\d{6}[^/]*", "-<time>", str(p.relative_to(out))) for p in (out / "runs").rglob("*")
-    }
+    """Every file under ``out/runs/DvD-PPO``, the run directory's time stamp taken out."""
+    folder = out / "runs" / "DvD-PPO"
+    return {re.sub(r"-\d{8}-\d{6}[^/]*", "-<time>", str(p.relative_to(out))) for p in folder.rglob("*")}
 
 
 @pytest.fixture(scope="module")
-def sequential(tmp_path_factory) -> Path:
-    """Two seeds of DvD-PPO through benchmarks/compare.py, one after the other."""
-    out = tmp_path_factory.mktemp("sequential")
-    result = run_compare("--seeds", "2", "--out-dir", str(out), *TINY)
+def sequential(tiny_point_comparison) -> Path:
+    """Two seeds of DvD-PPO (beside HTSE and QD-PPO) through benchmarks/compare.py on this machine's processes."""
+    out, result = tiny_point_comparison
     assert result.returncode == 0, result.stdout[-2000:] + result.stderr[-3000:]
     return out
 
@@ -77,7 +72,8 @@ def test_a_comparison_on_ray_gives_the_numbers_and_folders_of_the_sequential_one
     assert layout(out) == layout(sequential)
     assert "up to 2 runs at a time on the same cores" in (out / "table.md").read_text()
     ray_row, sequential_row = (
-        json.loads((o / "compare.json").read_text())["results"][0] for o in (out, sequential)
+        next(r for r in json.loads((o / "compare.json").read_text())["results"] if r["method"] == "DvD-PPO")
+        for o in (out, sequential)
     )
     for key in ("median_return", "success_rate", "qd_score", "vendi_score", "total_frames"):
         assert ray_row[key] == sequential_row[key], key
