@@ -2,12 +2,14 @@
 
 Each method (HTSE, DvD-PPO, QD-PPO) runs the same grid (by default GAE lambda 0.95 / 1.0) on tuning seeds
 that the comparison does not use (100 and 101), with the population budget ``benchmarks/compare.py`` gives
-it; per method the cell with the highest mean success rate is picked, ties broken by the higher mean
+it; MAP-Elites, which has no GAE, sweeps two values of its own knob instead (``OWN_GRIDS``: its emitter's
+noise scale) where the task has a descriptor box (``--methods`` picks fewer); per method the cell with the highest mean success rate is picked, ties broken by the higher mean
 QD-score, then (a task without an archive, such as the intersection, has no QD-score) the higher mean
 median return. All runs form one study, so ``--jobs 2`` keeps two runs going across the methods; finished runs
 are skipped and interrupted ones resumed, as in ``compare.py``.
 
     python benchmarks/equal_tuning.py --env maze --jobs 2
+    python benchmarks/equal_tuning.py --env ant_omni --methods HTSE MAP-Elites --jobs 2
     python benchmarks/equal_tuning.py --env intersection --table-only
 
 Writes ``benchmarks/results/tuning_<env>/``: ``<method>_<env>/`` per method (``runs/``, ``sweep.md``,
@@ -86,6 +88,13 @@ def parse_args(argv: list[str]) -> tuple[argparse.Namespace, list[str]]:
     parser.add_argument(
         "--seeds", type=int, nargs="+", default=list(TUNING_SEEDS), help="tuning seeds (default: 100 101)"
     )
+    parser.add_argument(
+        "--methods",
+        nargs="+",
+        default=None,
+        choices=list(TUNING_PREFIX),
+        help="methods to tune (default: all, MAP-Elites only on a task with a descriptor box)",
+    )
     parser.add_argument("--out-dir", type=Path, default=None, help="default: benchmarks/results/tuning_<env>")
     parser.add_argument("--table-only", action="store_true", help="only aggregate the finished runs")
     parser.add_argument(
@@ -113,6 +122,7 @@ def main(argv: list[str] | None = None) -> None:
                 recipes=ROOT / "recipes",
                 extra=extra,
                 htse_extra=shlex.split(args.htse_flags),
+                methods=args.methods,
             )
 
         report = run_or_exit(runs, args, ROOT)

@@ -27,6 +27,13 @@ def test_table_only_writes_each_methods_sweep_and_the_choice_of_every_method(tmp
         _finished(tmp_path / "dvd_maze", "gae_lambda=1.0", seed, b, 20.0)
     _finished(tmp_path / "qd_maze", "gae_lambda=0.95", 100, 0.5, 1.0)
     _finished(tmp_path / "qd_maze", "gae_lambda=1.0", 100, 0.1, 99.0)
+    for cell, qd in (
+        ("iso_sigma=0.005", 5.0),
+        ("iso_sigma=0.02", 7.0),
+    ):  # MAP-Elites: its archive, no success
+        run = tmp_path / "me_maze" / "runs" / cell / "seed100" / "run-1"
+        run.mkdir(parents=True)
+        (run / "summary.json").write_text(json.dumps({"final": {"qd_score": qd}, "commit": "abc1234"}))
     result = subprocess.run(
         [sys.executable, str(ROOT / "benchmarks" / "equal_tuning.py"), "--env", "maze", "--table-only",
          "--out-dir", str(tmp_path)],
@@ -34,8 +41,9 @@ def test_table_only_writes_each_methods_sweep_and_the_choice_of_every_method(tmp
     )  # fmt: skip
     assert result.returncode == 0, result.stderr[-3000:]
     payload = json.loads((tmp_path / "choice.json").read_text())
-    assert list(payload["results"]) == ["DvD-PPO", "QD-PPO"], "a method with no finished run is left out"
+    assert list(payload["results"]) == ["DvD-PPO", "QD-PPO", "MAP-Elites"], "a method with no run is left out"
     assert payload["results"]["DvD-PPO"]["picked"] == "gae_lambda=1.0"
+    assert payload["results"]["MAP-Elites"]["picked"] == "iso_sigma=0.02", "no success rate: the QD-score"
     assert payload["results"]["QD-PPO"]["picked"] == "gae_lambda=0.95"
     assert (
         payload["commit"] == "abc1234"

@@ -8,9 +8,11 @@ from pathlib import Path
 import pytest
 
 from torchrl_htse.comparison import (
+    OWN_GRIDS,
     SHARED_FIELDS,
     choice_table,
     pick_cell,
+    tuned_methods,
     tuning_budget,
     tuning_dir,
     tuning_specs,
@@ -26,22 +28,39 @@ def _last_value(args: list[str]):
     return lambda flag: args[len(args) - args[::-1].index(flag)]
 
 
-def test_every_method_runs_the_same_grid_at_the_same_budget(tmp_path):
+def test_every_method_runs_the_same_grid_at_the_same_budget(tmp_path, monkeypatch):
+    # each recipe's grid fields are checked against its --help (tests/study/test_sweep.py runs that check)
+    checked = []
+    monkeypatch.setattr(
+        "torchrl_htse.comparison._tuning.check_grid_fields",
+        lambda script, grid: checked.append((script.name, grid)),
+    )
+    grid = {"gae_lambda": ["0.95", "1.0"]}
     runs = tuning_specs(
         "maze",
-        {"gae_lambda": ["0.95", "1.0"]},
+        grid,
         [100, 101],
         tmp_path,
         recipes=ROOT / "recipes",
         extra=TINY,
         htse_extra=["--data-frames", "3200"],
     )
-    assert len(runs) == 3 * 2 * 2 and len({r.name for r in runs}) == len(runs)
+    assert len(runs) == 4 * 2 * 2 and len({r.name for r in runs}) == len(runs)
+    assert checked == [
+        ("htse_point.py", grid),
+        ("dvd_ppo.py", grid),
+        ("qd_ppo.py", grid),
+        ("map_elites.py", OWN_GRIDS["MAP-Elites"]),
+    ], "MAP-Elites has no GAE: it sweeps its own knob"
     for run in runs:
         args = list(run.args)
         value = _last_value(args)
-        htse = run.script.name == "htse_point.py"
-        assert value("--env") == "maze" and value("--gae-lambda") in ("0.95", "1.0")
+        htse, map_elites = run.script.name == "htse_point.py", run.script.name == "map_elites.py"
+        assert value("--env") == "maze"
+        if map_elites:
+            assert value("--iso-sigma") in ("0.005", "0.02") and "--gae-lambda" not in args
+        else:
+            assert value("--gae-lambda") in ("0.95", "1.0") and "--iso-sigma" not in args
         # MAZE's budget (1,200 iterations of 100 steps), with what the flags after -- change of it
         assert (value("--steps-per-iteration"), value("--iterations"), value("--num-agents")) == (
             "100",
@@ -50,7 +69,14 @@ def test_every_method_runs_the_same_grid_at_the_same_budget(tmp_path):
         )
         assert ("--data-frames" in args) == htse, "HTSE-only flags go to HTSE's runs only"
         assert run.expect["iterations"] == 2 and run.expect["steps_per_iteration"] == 100
-        assert run.folder.parent.parent.parent.name in ("htse_maze", "dvd_maze", "qd_maze")
+        assert run.folder.parent.parent.parent.name in ("htse_maze", "dvd_maze", "qd_maze", "me_maze")
+
+    # a task without a descriptor box tunes no MAP-Elites; a method can be left out, an unknown one is refused
+    assert tuned_methods("intersection") == ["HTSE", "DvD-PPO", "QD-PPO"]
+    some = tuning_specs("maze", grid, [100], tmp_path, recipes=ROOT / "recipes", methods=["QD-PPO"])
+    assert [r.name for r in some] == ["QD-PPO gae_lambda=0.95 seed 100", "QD-PPO gae_lambda=1.0 seed 100"]
+    with pytest.raises(ValueError, match=r"methods: \['HTSE-paper'\] are not tuned"):
+        tuning_specs("maze", grid, [100], tmp_path, recipes=ROOT / "recipes", methods=["HTSE-paper"])
 
 
 def test_the_tuning_budget_is_the_comparisons_with_what_the_flags_change():

@@ -13,7 +13,7 @@ run under ``<out_dir>/runs/<method>/seed<s>/``. This package reads those runs ba
 * :func:`comparison_markdown`: the comparison's ``table.md``; :func:`comparison_section`,
   :func:`significance_sentences` and :func:`front_page_table`: a results page made from its files;
 * :func:`tuning_specs`, :func:`pick_cell` / :func:`choice_table`: equal tuning, each method's best cell of
-  the same sweep;
+  the same sweep (a method without the PPO methods' fields, MAP-Elites, of its own knob: :data:`OWN_GRIDS`);
 * :func:`ablation_specs`, :func:`ablation_markdown`: HTSE against itself with one piece replaced
   (:data:`ABLATIONS`), run and read like a comparison.
 
@@ -83,11 +83,13 @@ from ._tables import (
     successful_routes,
 )
 from ._tuning import (
+    OWN_GRIDS,
     PICK_ORDER,
     TUNING_PREFIX,
     TUNING_SEEDS,
     choice_table,
     pick_cell,
+    tuned_methods,
     tuning_budget,
     tuning_dir,
     tuning_specs,
@@ -106,6 +108,7 @@ __all__ = [
     "METHODS",
     "METHOD_SETTINGS",
     "METRIC_NAMES",
+    "OWN_GRIDS",
     "PICK_ORDER",
     "RECIPES",
     "SHARED_FIELDS",
@@ -149,6 +152,7 @@ __all__ = [
     "significance_table",
     "successful_routes",
     "trained_population",
+    "tuned_methods",
     "tuning_budget",
     "tuning_dir",
     "tuning_specs",

@@ -17,14 +17,17 @@ from typing import Any
 
 from torchrl_htse.study import RunSpec, check_grid_fields, sweep_specs
 
-from ._runs import RECIPES, SHARED_FIELDS, budget_flags, htse_budget
+from ._runs import RECIPES, SHARED_FIELDS, budget_flags, default_methods, htse_budget
 
 #: the tuning seeds: none of them is a seed of the comparison (0 .. seeds - 1)
 TUNING_SEEDS: tuple[int, ...] = (100, 101)
 #: what a pick compares, in order (mean over the tuning seeds, higher is better)
 PICK_ORDER: tuple[str, ...] = ("success_rate", "qd_score", "median_return")
 #: each method's folder name under the tuning folder: ``<prefix>_<env>``
-TUNING_PREFIX: dict[str, str] = {"HTSE": "htse", "DvD-PPO": "dvd", "QD-PPO": "qd"}
+TUNING_PREFIX: dict[str, str] = {"HTSE": "htse", "DvD-PPO": "dvd", "QD-PPO": "qd", "MAP-Elites": "me"}
+#: the methods without the PPO methods' fields: each sweeps a knob of its own instead of the shared grid, two
+#: values as well (MAP-Elites: the scale of its iso+line emitter's Gaussian noise, QDax's default and 4x)
+OWN_GRIDS: dict[str, dict[str, list[str]]] = {"MAP-Elites": {"iso_sigma": ["0.005", "0.02"]}}
 
 
 def tuning_dir(out_dir: Path, method: str, env: str) -> Path:
@@ -40,6 +43,19 @@ def tuning_dir(out_dir: Path, method: str, env: str) -> Path:
     if method not in TUNING_PREFIX:
         raise ValueError(f"method must be one of {list(TUNING_PREFIX)}, got {method!r}")
     return Path(out_dir) / f"{TUNING_PREFIX[method]}_{env}"
+
+
+def tuned_methods(env: str) -> list[str]:
+    """The methods tuned on ``env``: those of :data:`TUNING_PREFIX` a comparison runs there by default
+    (:func:`~torchrl_htse.comparison.default_methods`: MAP-Elites where the task has a descriptor box).
+
+    Examples:
+        >>> tuned_methods("ant_omni"), tuned_methods("intersection")
+        (['HTSE', 'DvD-PPO', 'QD-PPO', 'MAP-Elites'], ['HTSE', 'DvD-PPO', 'QD-PPO'])
+    """
+    from torchrl_htse.tasks import resolve_task
+
+    return [m for m in default_methods(resolve_task(env)) if m in TUNING_PREFIX]
 
 
 def tuning_budget(env: str, flags: Sequence[str] = ()) -> dict[str, int]:
@@ -69,8 +85,11 @@ def tuning_specs(
     recipes: Path,
     extra: Sequence[str] = (),
     htse_extra: Sequence[str] = (),
+    methods: Sequence[str] | None = None,
 ) -> list[RunSpec]:
     """Every (method, cell, seed) run, each method at the comparison's budget for ``env`` (:func:`tuning_budget`).
+
+    The methods of :data:`OWN_GRIDS` sweep their own grid instead of ``grid``.
 
     Args:
         env: the task of every run.
@@ -82,18 +101,26 @@ def tuning_specs(
         recipes: the folder of the recipes (:data:`~torchrl_htse.comparison.RECIPES`).
         extra: recipe flags for every run.
         htse_extra: recipe flags for HTSE's runs only (its data policy and embedding model).
+        methods: the methods tuned, of :data:`TUNING_PREFIX` (default: :func:`tuned_methods` of ``env``).
 
     Raises:
-        ValueError: if a grid field is not a flag of some method's recipe
-            (:func:`torchrl_htse.study.check_grid_fields`).
+        ValueError: naming ``methods`` if one is not tuned, or if a grid field is not a flag of some method's
+            recipe (:func:`torchrl_htse.study.check_grid_fields`).
     """
+    methods = tuned_methods(env) if methods is None else list(methods)
+    unknown = [m for m in methods if m not in TUNING_PREFIX]
+    if unknown:
+        raise ValueError(
+            f"methods: {unknown} are not tuned (of {list(TUNING_PREFIX)}; HTSE-paper runs HTSE's)"
+        )
     budget = tuning_budget(env, extra)
     out = []
-    for method in TUNING_PREFIX:  # HTSE-paper runs HTSE's tuned settings
+    for method in [m for m in TUNING_PREFIX if m in methods]:
         script = Path(recipes) / RECIPES[method]
-        check_grid_fields(script, grid)
+        own_grid = OWN_GRIDS.get(method, grid)
+        check_grid_fields(script, own_grid)
         own = [*budget_flags(budget), *extra, *(htse_extra if method == "HTSE" else ())]
-        runs = sweep_specs(script, grid, seeds, env, tuning_dir(out_dir, method, env), own)
+        runs = sweep_specs(script, own_grid, seeds, env, tuning_dir(out_dir, method, env), own)
         # one study over every method: its runs need names of their own and the budget checked on resume
         out += [
             dataclasses.replace(spec, name=f"{method} {spec.name}", expect={**spec.expect, **budget})
