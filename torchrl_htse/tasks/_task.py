@@ -32,7 +32,7 @@ EpisodeFn = Callable[[TensorDictBase], torch.Tensor]
 RenderFn = Callable[[TensorDictBase, Sequence[int], int], Any]
 
 #: Algorithms whose recipe defaults a task may set (:attr:`Task.defaults`); ``"population"`` applies to all.
-ALGORITHMS: tuple[str, ...] = ("population", "htse", "dvd", "qd")
+ALGORITHMS: tuple[str, ...] = ("population", "htse", "dvd", "qd", "map_elites")
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -78,3 +78,21 @@ def test_the_recipe_fills_the_archive_within_its_frames_and_resumes_exactly(tmp_
     )
     assert [r["archive/qd_score"] for r in _rows(part)] == [r["archive/qd_score"] for r in rows]
     assert np.isfinite(whole["final"]["qd_score"])
+
+
+def test_a_task_sets_map_elites_own_defaults_over_every_methods():
+    from dataclasses import replace
+
+    from torchrl_htse.tasks import POINT
+
+    task = replace(
+        POINT,
+        name="point_me_defaults",
+        defaults={"population": {"iterations": 7}, "map_elites": {"iso_sigma": 0.02}},
+    )
+    cfg = MapElitesConfig.for_task(task)
+    assert (cfg.iso_sigma, cfg.iterations) == (0.02, 7), "its own entry over the population's"
+    assert MapElitesConfig.for_task(task, iso_sigma=0.01).iso_sigma == 0.01, "a flag over the task's default"
+    assert PopulationConfig.for_task(task).iterations == 7
+    with pytest.raises(ValueError, match="does not have"):
+        MapElitesConfig.for_task(replace(task, defaults={"map_elites": {"gae": 1.0}}))

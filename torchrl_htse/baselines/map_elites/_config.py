@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
+from typing import ClassVar, Literal
 
 from torchrl_htse.experiment import PopulationConfig, require_positive, require_positive_ints
 
@@ -18,7 +18,12 @@ class MapElitesConfig(PopulationConfig):
     batch the PPO methods step), one deterministic episode each; the run stops once it has used ``frames``
     environment steps (default ``iterations * frames_per_iteration``: the PPO methods' budget). ``iterations``
     and ``steps_per_iteration`` only set that default.
+
+    A task's ``defaults["map_elites"]`` (over its ``"population"`` entry) sets this recipe's defaults there, as
+    equal tuning's pick of its emitter's knob would.
     """
+
+    algorithm: ClassVar[str] = "map_elites"
 
     emitter: Literal["iso_line", "gaussian"] = "iso_line"
     """pyribs emitter: iso_line (Vassiliades and Mouret's iso+line variation) or gaussian"""
