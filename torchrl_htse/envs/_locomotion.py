@@ -176,7 +176,7 @@ def robot_model(robot: Robot, walls: Sequence[Box] = (), *, wall_height: float =
             pos=[box.x, box.y, wall_height / 2],
             rgba=[0.45, 0.45, 0.5, 1.0],
         )
-    with warnings.catch_warnings():  # gymnasium's walker2d_v5.xml still sets the deprecated settotalmass
+    with warnings.catch_warnings():  # gymnasium's half_cheetah.xml still sets the deprecated settotalmass
         warnings.filterwarnings("ignore", message=".*settotalmass.*")
         return spec.compile()
 
