@@ -3,10 +3,11 @@
 Each method (HTSE, DvD-PPO, QD-PPO) runs the same grid (by default GAE lambda 0.95 / 1.0) on tuning seeds
 that the comparison does not use (100 and 101), with the population budget ``benchmarks/compare.py`` gives
 it; MAP-Elites, which has no GAE, sweeps two values of its own knob instead (``OWN_GRIDS``: its emitter's
-noise scale) where the task has a descriptor box (``--methods`` picks fewer); per method the cell with the highest mean success rate is picked, ties broken by the higher mean
-QD-score, then (a task without an archive, such as the intersection, has no QD-score) the higher mean
-median return. All runs form one study, so ``--jobs 2`` keeps two runs going across the methods; finished runs
-are skipped and interrupted ones resumed, as in ``compare.py``.
+noise scale) where the task has a descriptor box (``--methods`` picks fewer). Per method the cell with the
+highest mean success rate is picked, ties broken by the higher mean QD-score, then (a task without an
+archive, such as the intersection, has no QD-score) the higher mean median return. All runs form one study,
+so ``--jobs 2`` keeps two runs going across the methods; finished runs are skipped and interrupted ones
+resumed, as in ``compare.py``.
 
     python benchmarks/equal_tuning.py --env maze --jobs 2
     python benchmarks/equal_tuning.py --env ant_omni --methods HTSE MAP-Elites --jobs 2
