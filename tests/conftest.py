@@ -23,7 +23,7 @@ from pathlib import Path
 
 import pytest
 import torch
-from helpers import ROOT, TINY_COMPARISON
+from helpers import ROOT, TINY_COMPARISON, TINY_METHODS
 
 
 @pytest.fixture(autouse=True, scope="session")
@@ -70,7 +70,7 @@ def tiny_point_comparison(tmp_path_factory) -> tuple[Path, subprocess.CompletedP
     out = tmp_path_factory.mktemp("tiny_point_comparison") / "compare_point"
     result = subprocess.run(
         [sys.executable, str(ROOT / "benchmarks" / "compare.py"), "--seeds", "2", "--jobs", "2", "--out-dir",
-         str(out), *TINY_COMPARISON, "--methods", "HTSE", "DvD-PPO", "QD-PPO"],
+         str(out), *TINY_COMPARISON, *TINY_METHODS],
         capture_output=True, text=True, timeout=600, check=False, cwd=ROOT,
     )  # fmt: skip
     return out, result

@@ -24,14 +24,21 @@ from torchrl_htse.tasks import POINT
 #: the repository root (recipes/, benchmarks/, examples/, docs/)
 ROOT = Path(__file__).resolve().parents[1]
 
-#: the budget of the tiny comparison: 4 agents x 2 envs x 40 steps x 2 iterations, a checkpoint at the start of
-#: PPO and at its end; the HTSE-only flags (data policy, embedding model, selection) go to HTSE's runs only
-TINY_COMPARISON = [
+#: the population budget of the tiny comparison: 4 agents x 2 envs x 40 steps x 2 iterations, a checkpoint at the
+#: start of PPO and at its end
+TINY_BUDGET = [
     "--num-agents", "4", "--envs-per-agent", "2", "--steps-per-iteration", "40", "--iterations", "2",
     "--eval-interval", "1", "--checkpoint-interval", "2",
+]  # fmt: skip
+#: the tiny comparison's flags: the budget, and HTSE-only flags (data policy, embedding model, selection) that
+#: go to HTSE's runs only
+TINY_COMPARISON = [
+    *TINY_BUDGET,
     "--data-frames", "3200", "--data-envs", "16", "--embedding-steps", "5", "--embedding-hidden", "16",
     "--num-keep", "2", "--selection-interval", "2",
 ]  # fmt: skip
+#: the methods the tiny comparison runs; HTSE-paper is the HTSE recipe with four flags (tests/comparison/test_runs.py)
+TINY_METHODS = ("--methods", "HTSE", "DvD-PPO", "QD-PPO")
 
 
 def load_recipe(name: str) -> ModuleType:

@@ -5,7 +5,8 @@ from __future__ import annotations
 
 import json
 
-from test_compare import TINY, run_script, table_cells
+from helpers import TINY_COMPARISON as TINY
+from test_compare import run_script, table_cells
 
 
 def test_ablations_run_each_variant_and_test_it_against_htse(tmp_path):

@@ -13,14 +13,10 @@ import sys
 from pathlib import Path
 
 import pytest
-from helpers import ROOT, TINY_COMPARISON
+from helpers import ROOT, TINY_COMPARISON, TINY_METHODS
 
 # one worker makes the comparison the Ray tests compare against (tests/conftest.py's tiny_point_comparison)
 pytestmark = pytest.mark.xdist_group("ray")
-
-TINY = TINY_COMPARISON
-#: the methods run end to end here; HTSE-paper is the HTSE recipe with four flags (tests/comparison/test_runs.py)
-RUN = ("--methods", "HTSE", "DvD-PPO", "QD-PPO")
 
 
 def run_script(name: str, *args: str) -> subprocess.CompletedProcess:
@@ -131,12 +127,12 @@ def test_compare_runs_every_method_and_aggregates(tiny_point_comparison, tmp_pat
     ] and f"commit `{payload['commit']}`" in front
 
     # finished runs are skipped, not run again; a budget that differs from theirs is refused
-    again = run_compare("--seeds", "2", "--out-dir", str(out), *TINY, *RUN)
+    again = run_compare("--seeds", "2", "--out-dir", str(out), *TINY_COMPARISON, *TINY_METHODS)
     assert again.returncode == 0 and again.stdout.count("done already") == 6, again.stdout
     # --methods runs only those methods; the table still shows every method with finished runs. MAP-Elites
     # trains no population: it is in the archive table and tested there, at the same frames
     some = ("--methods", "DvD-PPO", "MAP-Elites")
-    dvd_only = run_compare("--seeds", "3", *some, "--jobs", "2", "--out-dir", str(out), *TINY)
+    dvd_only = run_compare("--seeds", "3", *some, "--jobs", "2", "--out-dir", str(out), *TINY_COMPARISON)
     assert dvd_only.returncode == 0, dvd_only.stderr[-3000:]
     assert dvd_only.stdout.count("done already") == 2 and "DvD-PPO seed 2: running" in dvd_only.stdout
     assert "HTSE seed 2" not in dvd_only.stdout and "QD-PPO seed 2" not in dvd_only.stdout
@@ -157,7 +153,9 @@ def test_compare_runs_every_method_and_aggregates(tiny_point_comparison, tmp_pat
         "run_archive/qd_score vs MAP-Elites"
     }
     assert (out / "archive_heatmaps.png").exists()
-    other = run_compare("--seeds", "1", "--out-dir", str(out), *TINY, "--iterations", "3", *RUN)
+    other = run_compare(
+        "--seeds", "1", "--out-dir", str(out), *TINY_COMPARISON, "--iterations", "3", *TINY_METHODS
+    )
     assert other.returncode != 0 and "another budget" in other.stderr
 
     (out / "table.md").unlink()

@@ -18,7 +18,7 @@ import time
 from pathlib import Path
 
 import pytest
-from helpers import ROOT, TINY_COMPARISON
+from helpers import ROOT, TINY_BUDGET
 
 from torchrl_htse.study import RayBackend, RunSpec, Study, run_study
 
@@ -30,7 +30,7 @@ DVD = ROOT / "recipes" / "dvd_ppo.py"
 
 
 #: the DvD-PPO part of the tiny comparison (helpers.TINY_COMPARISON without the HTSE-only flags)
-TINY = TINY_COMPARISON[: TINY_COMPARISON.index("--data-frames")]
+TINY = TINY_BUDGET
 
 
 def run_compare(*args: str) -> subprocess.CompletedProcess:
