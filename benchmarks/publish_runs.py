@@ -40,6 +40,7 @@ becomes ``python`` and its installation ``<python>``, so the records name where 
 
     python benchmarks/publish_runs.py out/point_runs benchmarks/results/htse_point_threads
     python benchmarks/publish_runs.py --strip benchmarks/results/compare_maze   # published runs, in place
+    python benchmarks/publish_runs.py --finished-only out/study benchmarks/results/study   # a study in progress
 """
 
 from __future__ import annotations
@@ -82,10 +83,14 @@ RETURNS_WITH = "selection_interval"
 PAGES = ("README.md", "docs/**/*.md", "benchmarks/**/*.md")
 
 
-def publish(source: Path, dest: Path, *, keep_zoo: bool = False, figures: bool = True) -> list[Path]:
+def publish(
+    source: Path, dest: Path, *, keep_zoo: bool = False, figures: bool = True, finished_only: bool = False
+) -> list[Path]:
     """Copies ``source`` to ``dest``, each run directory stripped to what is published (see the module's
     docstring; without its figure where ``figures`` is False) and absolute paths rewritten; returns the files
-    written."""
+    written. With ``finished_only``, a run without its ``summary.json`` is left out with the folder a study
+    gave it (its attempts' ``log.txt`` and ``wall_time.json``): what a study in progress has finished is kept,
+    and the study, run again on a copy of ``dest``, skips those runs and runs the rest."""
     source, dest = source.resolve(), dest.resolve()
     if not source.is_dir():
         raise SystemExit(f"source: {source} is not a folder")
@@ -101,12 +106,18 @@ def publish(source: Path, dest: Path, *, keep_zoo: bool = False, figures: bool =
     common += [(f"{sys.executable} ", "python ")] + [(f"{root}/", "") for root in roots]
     common.append((f"{sys.base_prefix}/", "<python>/"))  # the interpreter's own files, in tracebacks
     runs = _run_dirs(source)
+    unfinished = (
+        [_study_folder(r, source) for r in runs if not (r / "summary.json").exists()] if finished_only else []
+    )
+    runs = [run for run in runs if not any(run.is_relative_to(folder) for folder in unfinished)]
     recorded = {run: _recorded_paths(run, Path(shown) / run.relative_to(source)) for run in runs}
     pages = markdown_pages()
     written = []
     for path in sorted(source.rglob("*")):
         relative = path.relative_to(source)
         if "checkpoints" in relative.parts or not path.is_file():
+            continue
+        if any(path.is_relative_to(folder) for folder in unfinished):
             continue
         run = _run_of(path, runs)
         target = dest / relative
@@ -241,6 +252,12 @@ def _run_dirs(source: Path) -> list[Path]:
     return [path.parent for path in source.rglob("config.json") if "checkpoints" not in path.parts]
 
 
+def _study_folder(run: Path, source: Path) -> Path:
+    """The folder a study gave ``run`` (its parent, which holds the attempts' log), or ``run`` itself where that
+    parent is ``source`` or above it."""
+    return run.parent if run.parent != source and run.parent.is_relative_to(source) else run
+
+
 def _recorded_paths(run: Path, new: Path) -> list[tuple[str, str]]:
     """``(recorded, new)`` for the run directory and runs folder that ``run`` wrote into its files."""
     pairs = []
@@ -274,6 +291,11 @@ def main(argv: list[str] | None = None) -> None:
         action="store_true",
         help="keep no run's figure (sweeps, ablations: their tables read none; a page's figure stays)",
     )
+    parser.add_argument(
+        "--finished-only",
+        action="store_true",
+        help="leave out the runs without a summary.json and their attempts' records (a study in progress)",
+    )
     args = parser.parse_args(argv)
     figures = not args.no_figures
     if args.strip:
@@ -285,7 +307,9 @@ def main(argv: list[str] | None = None) -> None:
         return
     if args.source is None or args.dest is None:
         parser.error("give SOURCE and DEST, or --strip FOLDER")
-    written = publish(args.source, args.dest, keep_zoo=args.keep_zoo, figures=figures)
+    written = publish(
+        args.source, args.dest, keep_zoo=args.keep_zoo, figures=figures, finished_only=args.finished_only
+    )
     print(f"wrote {len(written)} files under {args.dest}")
 
 

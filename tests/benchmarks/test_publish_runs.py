@@ -17,6 +17,8 @@ from helpers import ROOT
 sys.path.insert(0, str(ROOT / "benchmarks"))
 from publish_runs import markdown_pages, publish, published, published_selections, strip
 
+from torchrl_htse.study import RunSpec
+
 #: what every method's run directory keeps (the figure aside)
 KEPT = {"config.json", "summary.json", "eval.csv", "timeline.csv", "selections.json", "selections.csv"}
 #: what it leaves out
@@ -308,3 +310,29 @@ def test_the_published_results_hold_only_what_publish_keeps():
                 f"{path.relative_to(ROOT)}: run publish_runs.py --strip"
             )
     assert not extra, f"not published (python benchmarks/publish_runs.py --strip FOLDER): {extra[:10]}"
+
+
+def test_a_study_in_progress_keeps_its_finished_runs_and_a_rerun_skips_only_those(tmp_path):
+    source = make_comparison(tmp_path / "study", seeds=2)
+    started = source / "runs" / "HTSE" / "seed1"
+    next(started.glob("htse_point-*/summary.json")).unlink()  # seed 1 has checkpoints but no summary yet
+    dest = tmp_path / "published"
+    written = publish(source, dest, finished_only=True)
+
+    assert not (dest / "runs" / "HTSE" / "seed1").exists(), (
+        "the unfinished run and its attempts' records stay out"
+    )
+    assert (dest / "runs" / "HTSE" / "seed0" / "wall_time.json").exists()
+    publish(source, tmp_path / "everything")
+    everything = files(tmp_path / "everything")
+    assert (
+        files(dest)
+        == {f for f in everything if not f.startswith("runs/HTSE/seed1/")}
+        == {p.relative_to(dest).as_posix() for p in written}
+    )
+    finished = [
+        RunSpec(f"{m} {s}", ROOT / "recipes" / "htse.py", dest / "runs" / m / f"seed{s}").finished() is not None
+        for m in ("HTSE", "DvD-PPO") for s in (0, 1)
+    ]  # fmt: skip
+    assert finished == [True, False, True, True]
+    assert (source / "runs" / "HTSE" / "seed1").exists(), "the source is left as it was"
