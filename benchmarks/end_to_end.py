@@ -6,8 +6,8 @@ for the times to mean anything) and reads each run's ``summary.json``: the wall 
 selections, and the process's total) and the final population (success rate, successful routes,
 median return). ``--from-runs DIR ...`` reads finished run directories instead of running.
 
-Prints a table and writes ``benchmarks/results/end_to_end_<task>.json`` (the goal of the speed work:
-the default POINT run in at most 5 minutes on 2 cores). ``--busy`` runs the first seed alone and then two
+Prints a table and writes ``benchmarks/results/end_to_end_<task>.json`` with the task's goal
+(:data:`GOALS`: the default POINT run in at most 5 minutes on 2 cores, a full HTSE run on ant_omni in 45). ``--busy`` runs the first seed alone and then two
 copies of it at once, as two users of one machine would, and writes each part's time together over alone
 to ``benchmarks/results/end_to_end_<task>_busy.json`` (the goal: at most 2.2x).
 
@@ -29,6 +29,11 @@ from torchrl_htse._cores import usable_cores
 
 RESULTS = Path(__file__).parent / "results"
 PARTS = ("data", "embedding", "collect", "update", "evaluate", "selection")
+#: the speed goal of a task's default run, alone on 2 cores
+GOALS = {
+    "point": "the default run in at most 5 minutes on 2 cores",
+    "ant_omni": "a full HTSE run in at most 45 minutes on 2 cores",
+}
 
 
 def start_recipe(recipe: str, env: str, seed: int, folder: Path, extra: list[str]) -> subprocess.Popen:
@@ -88,6 +93,8 @@ def row_of(run_dir: Path) -> dict:
             "median_return": final["median_return"],
         }
     )
+    archive = ("qd_score", "coverage")  # a task with an archive
+    row.update({key: final[key] for key in archive if key in final})
     return row
 
 
@@ -131,8 +138,9 @@ def main() -> None:
         print(f"{row['seed']:>4} {parts}  {row['success_rate']!s:>7}  {row['routes_successful']!s:>6}")
     out = args.out or RESULTS / f"end_to_end_{args.env}.json"
     write_results(
-        out, "end_to_end", rows, commit=args.commit, recipe=args.recipe, env=args.env, cores=usable_cores()
-    )
+        out, "end_to_end", rows, commit=args.commit, recipe=args.recipe, env=args.env, cores=usable_cores(),
+        **({"goal": GOALS[args.env]} if args.env in GOALS else {}),
+    )  # fmt: skip
 
 
 if __name__ == "__main__":
