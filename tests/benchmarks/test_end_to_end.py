@@ -2,9 +2,16 @@
 
 from __future__ import annotations
 
+import importlib.util
 import json
+import sys
 
-from test_compare import run_script
+from helpers import ROOT
+
+sys.path.insert(0, str(ROOT / "benchmarks"))  # end_to_end imports its siblings
+_spec = importlib.util.spec_from_file_location("end_to_end", ROOT / "benchmarks" / "end_to_end.py")
+end_to_end = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(end_to_end)
 
 SECONDS = {
     "data": 155.4,
@@ -24,15 +31,17 @@ def finished_run(folder, task: str, seed: int, final: dict) -> str:
     return str(folder)
 
 
-def test_from_runs_writes_the_tasks_goal_and_its_archive_scores(tmp_path):
+def run_main(monkeypatch, *args: str) -> None:
+    monkeypatch.setattr(sys, "argv", ["end_to_end.py", *args])
+    end_to_end.main()
+
+
+def test_from_runs_writes_the_tasks_goal_and_its_archive_scores(tmp_path, monkeypatch):
     final = {"success_rate": None, "routes_successful": None, "median_return": 245.5, "qd_score": 3987.4,
              "coverage": 0.04}  # fmt: skip
     run = finished_run(tmp_path / "run", "ant_omni", 100, final)
     out = tmp_path / "end_to_end_ant_omni.json"
-    result = run_script(
-        "end_to_end.py", "--env", "ant_omni", "--from-runs", run, "--out", str(out), "--commit", "abc1234"
-    )
-    assert result.returncode == 0, result.stderr[-3000:]
+    run_main(monkeypatch, "--env", "ant_omni", "--from-runs", run, "--out", str(out), "--commit", "abc1234")
     payload = json.loads(out.read_text())
     assert (
         payload["goal"] == "a full HTSE run in at most 45 minutes on 2 cores"
@@ -43,12 +52,11 @@ def test_from_runs_writes_the_tasks_goal_and_its_archive_scores(tmp_path):
     assert row["qd_score"] == 3987.4 and row["coverage"] == 0.04
 
 
-def test_from_runs_of_a_task_without_an_archive_or_a_goal_has_neither(tmp_path):
+def test_from_runs_of_a_task_without_an_archive_or_a_goal_has_neither(tmp_path, monkeypatch):
     final = {"success_rate": 0.5, "routes_successful": 2, "median_return": -138.0}
     run = finished_run(tmp_path / "run", "gym-Pendulum-v1", 0, final)
     out = tmp_path / "end_to_end_pendulum.json"
-    result = run_script("end_to_end.py", "--env", "gym:Pendulum-v1", "--from-runs", run, "--out", str(out))
-    assert result.returncode == 0, result.stderr[-3000:]
+    run_main(monkeypatch, "--env", "gym:Pendulum-v1", "--from-runs", run, "--out", str(out))
     payload = json.loads(out.read_text())
     (row,) = payload["results"]
     assert "goal" not in payload and "qd_score" not in row and row["success_rate"] == 0.5
