@@ -282,7 +282,8 @@ def markdown(table: list[dict[str, Any]]) -> str:
 
 
 def figure(out_dir: Path, tasks: list[str], replays: list[str]) -> Path:
-    """``curves.png``: per task, the median over seeds of each replay's evaluation return."""
+    """``curves.png``: per task, the median over seeds of each replay's evaluation return (bold) and every
+    seed's own curve (thin), so that a split between seeds (POINT's stuck and passing runs) shows."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -291,19 +292,23 @@ def figure(out_dir: Path, tasks: list[str], replays: list[str]) -> Path:
     from torchrl_htse.plotting import save_figure
 
     fig, axes = plt.subplots(1, len(tasks), figsize=(4.5 * len(tasks), 3.5), squeeze=False)
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     for ax, task in zip(axes[0], tasks, strict=True):
-        for replay in replays:
+        for replay, color in zip(replays, colors, strict=False):
             runs = load(out_dir, task, replay)
             if not runs:
                 continue
+            for run in runs.values():
+                ax.plot(*zip(*run["curve"], strict=True), color=color, alpha=0.25, linewidth=0.8)
             iterations = sorted({i for r in runs.values() for i, _ in r["curve"]})
             median = [
                 statistics.median(v for r in runs.values() for i, v in r["curve"] if i == it)
                 for it in iterations
             ]
-            ax.plot(iterations, median, label=f"{replay} ({len(runs)} seeds)")
+            ax.plot(iterations, median, color=color, linewidth=2, label=f"{replay} ({len(runs)} seeds)")
         ax.set(title=task, xlabel="iteration", ylabel="evaluation return (median over seeds)")
-        ax.legend(fontsize=8)
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=8)
     path = Path(out_dir) / "curves.png"
     save_figure(fig, path)
     return path
