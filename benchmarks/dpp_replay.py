@@ -291,7 +291,9 @@ def figure(out_dir: Path, tasks: list[str], replays: list[str]) -> Path:
 
     from torchrl_htse.plotting import save_figure
 
-    fig, axes = plt.subplots(1, len(tasks), figsize=(4.5 * len(tasks), 3.5), squeeze=False)
+    fig, axes = plt.subplots(
+        1, len(tasks), figsize=(4.5 * len(tasks), 3.5), squeeze=False, layout="constrained"
+    )
     colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     for ax, task in zip(axes[0], tasks, strict=True):
         for replay, color in zip(replays, colors, strict=False):
@@ -306,9 +308,10 @@ def figure(out_dir: Path, tasks: list[str], replays: list[str]) -> Path:
                 for it in iterations
             ]
             ax.plot(iterations, median, color=color, linewidth=2, label=f"{replay} ({len(runs)} seeds)")
-        ax.set(title=task, xlabel="iteration", ylabel="evaluation return (median over seeds)")
+        ax.set(title=task, xlabel="iteration")
         if ax.get_legend_handles_labels()[0]:
             ax.legend(fontsize=8)
+    axes[0][0].set_ylabel("evaluation return\n(bold: median over seeds, thin: each seed)")
     path = Path(out_dir) / "curves.png"
     save_figure(fig, path)
     return path
