@@ -9,6 +9,11 @@ column is the recipe's DPP sampler at ``--dpp-theta`` over the run's buffer, whi
 own (every quality equal: diversity alone). The buffer holds the run's whole experience when the run's frames
 fit its capacity, as in the study (400 iterations of 256 frames, 100,000 entries: all but the first 2,400).
 
+It also reports how widely each sampler's batches spread over what the DPP is diverse on (the run's
+``dpp_key``: POINT's and MAZE's next position, Pendulum's observation): the share of a grid over the buffer's
+stored range of that entry (``floor(100 ** (1 / d))`` bins per dimension, 10 x 10 for a position) that one
+batch falls in, mean over the batches, beside the share the whole buffer fills (the most a batch could reach).
+
 Published runs hold no checkpoints, so this reads a study's working folder:
 
     python benchmarks/replayed_terminals.py runs/dpp_replay --tasks point maze
@@ -47,10 +52,43 @@ def load_recipe():
     return module
 
 
-def terminal_share(buffer: TensorDictReplayBuffer, batches: int, seed: int) -> float:
-    """The mean share of terminal transitions in ``batches`` batches drawn from ``buffer``."""
+class StateGrid:
+    """A grid over the stored range of one entry: ``floor(100 ** (1 / d))`` bins for each of its ``d`` dimensions.
+
+    Example:
+        >>> grid = StateGrid(torch.tensor([[0.0, 0.0], [1.0, 1.0]]))
+        >>> grid.bins, grid.share(torch.tensor([[0.0, 0.0], [0.01, 0.02], [1.0, 1.0]]))
+        (10, 0.02)
+    """
+
+    def __init__(self, stored: torch.Tensor) -> None:
+        stored = stored.flatten(1).double()
+        self.low, high = stored.min(0).values, stored.max(0).values
+        self.width = (high - self.low).clamp_min(1e-12)
+        self.bins = max(1, int(100 ** (1 / stored.shape[1]) + 1e-9))
+        self.cells = self.bins ** stored.shape[1]
+
+    def share(self, states: torch.Tensor) -> float:
+        """The share of the grid's cells that ``states`` (``[B, ...]``) fall in."""
+        index = (
+            ((states.flatten(1).double() - self.low) / self.width * self.bins).long().clamp(0, self.bins - 1)
+        )
+        flat = (index * self.bins ** torch.arange(index.shape[1])).sum(1)
+        return flat.unique().numel() / self.cells
+
+
+def drawn_shares(
+    buffer: TensorDictReplayBuffer, batches: int, seed: int, key: str | tuple[str, ...], grid: StateGrid
+) -> tuple[float, float]:
+    """Over ``batches`` batches drawn from ``buffer``: the mean share of terminal transitions in a batch and the
+    mean share of ``grid``'s cells that a batch's ``key`` entries fall in."""
     torch.manual_seed(seed)
-    return statistics.fmean(buffer.sample()[TERMINATED].float().mean().item() for _ in range(batches))
+    terminal, covered = [], []
+    for _ in range(batches):
+        batch = buffer.sample()
+        terminal.append(batch[TERMINATED].float().mean().item())
+        covered.append(grid.share(batch[key]))
+    return statistics.fmean(terminal), statistics.fmean(covered)
 
 
 def run_row(recipe, run: Path, *, batches: int, dpp_theta: float) -> dict[str, Any]:
@@ -71,25 +109,36 @@ def run_row(recipe, run: Path, *, batches: int, dpp_theta: float) -> dict[str, A
     storage, size = buffer.storage, len(buffer)
     commit = json.loads((run / "summary.json").read_text()).get("commit", "unknown")
     row = {"replay": cfg.replay, "seed": cfg.seed, "commit": commit, "entries": size}
-    row["stored"] = storage[:size][TERMINATED].float().mean().item()
+    stored = storage[:size]
+    key = recipe.nested(cfg.dpp_key)
+    grid = StateGrid(stored[key])
+    row["stored"] = stored[TERMINATED].float().mean().item()
+    row |= {"state_key": cfg.dpp_key, "grid_cells": grid.cells, "coverage_stored": grid.share(stored[key])}
     for name, sampler in (("uniform", RandomSampler()), ("dpp", dpp)):
         drawn = TensorDictReplayBuffer(storage=storage, sampler=sampler, batch_size=cfg.batch_size)
-        row[f"drawn_{name}"] = terminal_share(drawn, batches, seed=cfg.seed)
+        row[f"drawn_{name}"], row[f"coverage_{name}"] = drawn_shares(drawn, batches, cfg.seed, key, grid)
     row["dpp_over_uniform"] = row["drawn_dpp"] / row["drawn_uniform"] if row["drawn_uniform"] else None
     return row
 
 
 def markdown(rows: list[dict[str, Any]]) -> str:
     lines = [
-        "| task | replay | seed | stored | drawn uniformly | drawn by DPP | DPP / uniform |",
-        "|---|---|---|---|---|---|---|",
+        "| task | replay | seed | terminal: stored | drawn uniformly | drawn by DPP | DPP / uniform "
+        "| grid cells: stored | a uniform batch | a DPP batch |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         ratio = "-" if r["dpp_over_uniform"] is None else f"{r['dpp_over_uniform']:.1f}"
         lines.append(
             f"| {r['task']} | {r['replay']} | {r['seed']} | {100 * r['stored']:.3f}% | "
-            f"{100 * r['drawn_uniform']:.3f}% | {100 * r['drawn_dpp']:.3f}% | {ratio} |"
+            f"{100 * r['drawn_uniform']:.3f}% | {100 * r['drawn_dpp']:.3f}% | {ratio} | "
+            f"{r['coverage_stored']:.2f} | {r['coverage_uniform']:.2f} | {r['coverage_dpp']:.2f} |"
         )
+    lines.append(
+        "\nTerminal: the share of terminal transitions (POINT and MAZE: the goal). Grid cells: the share of a grid "
+        "over the buffer's stored range of the DPP's entry (`state_key`) that the whole buffer, and one batch "
+        "(mean over the batches), falls in."
+    )
     return "\n".join(lines) + "\n"
 
 

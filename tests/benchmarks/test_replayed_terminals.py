@@ -62,7 +62,19 @@ def test_dpp_draws_the_rare_goal_transitions_more_often_than_uniform_sampling(tm
         assert row["entries"] == 1000 and row["stored"] == pytest.approx(0.1)
         assert row["drawn_uniform"] == pytest.approx(0.1, abs=0.03)
         assert row["drawn_dpp"] > 1.5 * row["drawn_uniform"], "the goal's cluster is the diverse one"
+        assert row["state_key"] == "next.position" and row["grid_cells"] == 100
+        assert row["coverage_stored"] >= max(row["coverage_uniform"], row["coverage_dpp"])
+    assert rows["dpp"]["coverage_dpp"] > rows["dpp"]["coverage_uniform"], "a DPP batch spreads wider"
     assert "| point | dpp | 1 | 10.000% |" in out.with_suffix(".md").read_text()
+
+
+def test_the_state_grid_has_about_100_cells_over_the_stored_range_whatever_the_dimension():
+    square = replayed_terminals.StateGrid(torch.tensor([[0.0, 0.0], [1.0, 1.0]]))
+    assert (square.bins, square.cells) == (10, 100)
+    assert square.share(torch.tensor([[0.0, 0.0], [1.0, 1.0], [0.99, 0.99], [2.0, -1.0]])) == 0.03
+    cube = replayed_terminals.StateGrid(torch.rand(500, 3))  # Pendulum's (cos, sin, velocity)
+    assert (cube.bins, cube.cells) == (4, 64)
+    assert cube.share(torch.rand(5000, 3)) == 1.0 and cube.share(torch.full((7, 3), 0.5)) == 1 / 64
 
 
 def test_a_study_without_checkpoints_is_an_error(tmp_path):
