@@ -30,6 +30,7 @@ import argparse
 import csv
 import dataclasses
 import json
+import shutil
 import statistics
 import sys
 from pathlib import Path
@@ -50,6 +51,8 @@ from torchrl_htse.study import (
 ROOT = Path(__file__).resolve().parents[1]
 RECIPE = ROOT / "recipes" / "sac_dpp_replay.py"
 OUT = ROOT / "benchmarks" / "results" / "dpp_replay"
+#: the published study's ``curves.png`` as the docs show it (``docs/dpp.md``)
+DOCS_FIGURE = ROOT / "docs" / "img" / "dpp_replay_curves.png"
 REPLAYS: tuple[str, ...] = ("uniform", "prioritized", "dpp")
 #: the tasks measured by default, with the flags each needs: POINT's deceptive reward, MAZE, and a gymnasium
 #: task nobody here wrote (Pendulum: 200 steps, no MuJoCo, fits the budget)
@@ -322,7 +325,12 @@ def aggregate(out_dir: Path, tasks: list[str], replays: list[str]) -> None:
     if not table:
         raise SystemExit(f"error: no finished run under {out_dir}")
     (out_dir / "table.md").write_text(markdown(table))
-    print(f"wrote {out_dir / 'table.md'} and {figure(out_dir, tasks, replays)}")
+    curves = figure(out_dir, tasks, replays)
+    print(f"wrote {out_dir / 'table.md'} and {curves}")
+    if out_dir.resolve() == OUT.resolve():  # the published study: the docs page shows its figure
+        DOCS_FIGURE.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(curves, DOCS_FIGURE)
+        print(f"wrote {DOCS_FIGURE}")
     commits = sorted(
         {
             json.loads((find_run(f) / "summary.json").read_text()).get("commit", "unknown")

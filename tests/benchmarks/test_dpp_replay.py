@@ -68,6 +68,19 @@ def test_the_table_tests_each_replay_against_uniform(tmp_path):
     assert json.loads((tmp_path / "dpp_replay.json").read_text())["commit"] == "abc1234"
 
 
+def test_only_the_published_study_updates_the_docs_figure(tmp_path, monkeypatch):
+    published, elsewhere = tmp_path / "published", tmp_path / "working"
+    for out in (published, elsewhere):
+        for seed in range(2):
+            _finished(out, "point", "uniform", seed, ret=-100.0 - seed, success=0.0, coverage=0.1)
+    monkeypatch.setattr(dpp_replay, "OUT", published)
+    monkeypatch.setattr(dpp_replay, "DOCS_FIGURE", tmp_path / "docs" / "img" / "curves.png")
+    dpp_replay.aggregate(elsewhere, ["point"], ["uniform"])
+    assert not dpp_replay.DOCS_FIGURE.exists(), "a working folder's table leaves the docs alone"
+    dpp_replay.aggregate(published, ["point"], ["uniform"])
+    assert dpp_replay.DOCS_FIGURE.read_bytes() == (published / "curves.png").read_bytes()
+
+
 def test_the_tuning_gives_each_replay_two_values_of_its_own_knob_on_the_tuning_seeds(tmp_path):
     specs = dpp_replay.tuning_specs(tmp_path, ["point", "maze"], ["uniform", "prioritized", "dpp"], [])
     assert len(specs) == 2 * 3 * 2 * 2 and len({s.name for s in specs}) == len(specs)
